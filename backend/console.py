@@ -23,6 +23,7 @@ from backend.control.parameters import ParameterSet, ParameterStore, table1
 from backend.control.recorder import Recorder
 from backend.control.runtime import ControlRuntime
 from backend.control.telemetry import TelemetrySample
+from backend.errors import CountersteerError
 from backend.rig.base import Rig
 from backend.rigfile import RigConstants, default_rig_constants, load_handlebar_toml
 from backend.settings import Settings
@@ -35,14 +36,8 @@ log = logging.getLogger(__name__)
 COMMAND_TIMEOUT_PERIODS = 50
 
 
-class ConsoleError(Exception):
-    """A refused operation: ``code`` machine-readable, ``status`` the HTTP status to use."""
-
-    def __init__(self, code: str, message: str, status: int = 409, **extra: Any) -> None:
-        super().__init__(message)
-        self.code = code
-        self.status = status
-        self.extra = extra
+class ConsoleError(CountersteerError):
+    """A refused console operation (``code`` machine-readable, ``status`` the HTTP status)."""
 
 
 def make_rig(settings: Settings, lockstep: bool = False) -> Rig:
