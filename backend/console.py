@@ -17,7 +17,13 @@ import numpy as np
 
 from backend import __version__
 from backend.control import commands as cmd
-from backend.control.blocks import ControlDesign, ObserverConfig, build_design, observer_poles
+from backend.control.blocks import (
+    ControlDesign,
+    ObserverConfig,
+    build_design,
+    controller_from_settings,
+    observer_poles,
+)
 from backend.control.identification_manager import IdentificationManager
 from backend.control.parameters import ParameterSet, ParameterStore, table1
 from backend.control.recorder import Recorder
@@ -99,6 +105,7 @@ class Console:
         self.param_store = ParameterStore(self.data_dir)
         self.parameters: ParameterSet = self.param_store.load() or table1()
         self.gains = pid.PidGains(**settings.pid.model_dump())
+        self.controller_kind, self.transparency_gains = controller_from_settings(settings)
         self.observer_config = ObserverConfig(
             kind=settings.observer.kind,
             settling_time_s=settings.observer.settling_time_s,
@@ -171,6 +178,8 @@ class Console:
             sensors=self.sensor_config,
             torque_random_walk_nm_per_sqrt_s=self.settings.observer.torque_random_walk_nm_per_sqrt_s,
             direct_cutoff_hz=self.settings.direct.derivative_cutoff_hz,
+            controller_kind=self.controller_kind,
+            transparency_gains=self.transparency_gains,
         )
 
     def _run(self, command: cmd.Command) -> Any:

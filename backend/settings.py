@@ -67,6 +67,17 @@ class PidSettings(_Section):
     output_limit_v: float = Field(24.0, gt=0.0)
 
 
+class ControllerSettings(_Section):
+    """[controller]: which position controller drives the bar (core.controllers) and the
+    transparency controller's tuning (core.transparency, docs/haptic.md)."""
+
+    kind: Literal["transparent", "paper"] = "transparent"
+    tracking_time_constant_s: float = Field(0.005, ge=0.0, le=1.0)
+    dob_bandwidth_hz: float = Field(8.0, gt=0.0, le=50.0)
+    dob_order: Literal[1, 2] = 2
+    output_limit_v: float = Field(24.0, gt=0.0)
+
+
 class ObserverSettings(_Section):
     kind: Literal["luenberger", "kalman"] = "luenberger"
     settling_time_s: float = Field(0.2, gt=0.0)
@@ -139,6 +150,7 @@ class Settings(BaseSettings):
     rig: RigSettings = RigSettings()
     bike: BikeSettings = BikeSettings()
     pid: PidSettings = PidSettings()
+    controller: ControllerSettings = ControllerSettings()
     observer: ObserverSettings = ObserverSettings()
     direct: DirectSettings = DirectSettings()
     safety: SafetySettings = SafetySettings()

@@ -1,19 +1,24 @@
-"""The haptic loop of paper Fig. 7, one sample: rider torque → Sharp model → PID → voltage.
+"""The haptic loop of paper Fig. 7, one sample: rider torque → Sharp model → controller → voltage.
 
 The torque estimate comes in (core.observer / core.direct run in every mode, so they are not
 part of this block); the Sharp model (eq. 1, 10) turns it into the reference steer angle δ and
-rate δ̇; the PID (eq. 14–16) drives the handlebar towards δ. On arming, the reference starts at
-the measured handlebar angle and blends linearly into δ, so arming never jerks the bar.
+rate δ̇; the active position controller (core.controllers: the paper's PID, eq. 14–16, or the
+transparency controller of issue 12) drives the handlebar towards δ. The bike model also gives
+the one-step prediction ``δ_{k+1|k}`` (torque held) that the transparency controller inverts
+the handlebar model for. On arming, the reference starts at the measured handlebar angle and
+blends linearly into δ, so arming never jerks the bar.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from core import controllers as ctl
 from core import pid as pid_mod
 from core import sharp
+from core import transparency as tr
 
 
 @dataclass(frozen=True)
@@ -26,7 +31,7 @@ class HapticParams:
 @dataclass(frozen=True)
 class HapticState:
     bike_x: np.ndarray  # Sharp state [v, δ, φ, Y_r, Y_f, ψ̇, δ̇, φ̇, ψ]
-    pid: pid_mod.PidState
+    controller: ctl.ControllerState
     blend_offset_rad: float  # θ_h − δ at arm time
     time_since_arm_s: float
 
@@ -35,7 +40,9 @@ class HapticState:
 class HapticOutputs:
     delta_rad: float  # δ of the model
     delta_dot_rad_s: float  # δ̇
-    steer_ref_rad: float  # what the PID follows: blended, clamped δ
+    steer_ref_rad: float  # what the controller follows: blended, clamped δ
+    steer_ref_next_rad: float  # its one-step prediction δ_{k+1|k}, blended, clamped
+    disturbance_nm: float  # the transparency controller's d̂ = τ_h − τ_sp
     roll_rad: float
     yaw_rad: float
     yaw_rate_rad_s: float
@@ -43,49 +50,63 @@ class HapticOutputs:
     fallen: bool
 
 
-def haptic_initial(theta_rad: float, bike: sharp.DiscreteSharp) -> HapticState:
+def haptic_initial(
+    theta_rad: float, current_a: float, bank: ctl.ControllerBank
+) -> HapticState:
     """Bike upright and straight (the equilibrium), reference starting at the measured angle."""
     x0 = sharp.initial_state()
     return HapticState(
         bike_x=x0,
-        pid=pid_mod.pid_initial_state(theta_rad),
+        controller=ctl.controller_initial(bank, theta_rad, current_a),
         blend_offset_rad=theta_rad,
         time_since_arm_s=0.0,
     )
 
 
+def _reference(p: HapticParams, delta: float, offset: float, t: float) -> float:
+    w = 0.0 if p.blend_s <= 0.0 else max(0.0, 1.0 - t / p.blend_s)
+    return min(max(delta + w * offset, -p.soft_limit_rad), p.soft_limit_rad)
+
+
 def haptic_step(
     p: HapticParams,
-    gains: pid_mod.PidGains,
+    bank: ctl.ControllerBank,
     bike: sharp.DiscreteSharp,
     s: HapticState,
     tau_hat_nm: float,
     theta_rad: float,
+    current_a: float,
+    voltage_prev_v: float,
     dt: float,
 ) -> tuple[HapticState, float, HapticOutputs]:
-    """One sample of Fig. 7 given the rider-torque estimate and the measured angle.
+    """One sample of Fig. 7 given the rider-torque estimate and the measurements.
 
-    Returns the new state, the motor voltage and the outputs for telemetry.
+    ``voltage_prev_v`` is the voltage really applied over the elapsed sample (after the
+    runtime's clamp and slew). Returns the new state, the motor voltage and the outputs.
     """
     x = sharp.step(bike, s.bike_x, tau_hat_nm)  # eq. (1), exact ZOH at the loop rate
     delta, delta_dot = sharp.steer_outputs(x)  # eq. (10)
+    x_next = sharp.step(bike, x, tau_hat_nm)  # one-step prediction, torque held
     t = s.time_since_arm_s + dt
-    w = 0.0 if p.blend_s <= 0.0 else max(0.0, 1.0 - t / p.blend_s)
-    ref = delta + w * s.blend_offset_rad
-    ref = min(max(ref, -p.soft_limit_rad), p.soft_limit_rad)
-    pid_state, voltage = pid_mod.pid_step(gains, s.pid, ref, theta_rad, dt)  # eq. (14)
+    ref = _reference(p, float(delta), s.blend_offset_rad, t)
+    ref_next = _reference(p, float(x_next[sharp.DELTA]), s.blend_offset_rad, t + dt)
+    c_state, c_out = ctl.controller_step(
+        bank, s.controller, ref, ref_next, theta_rad, current_a, voltage_prev_v, dt
+    )
     roll = float(x[sharp.PHI])
     out = HapticOutputs(
         delta_rad=float(delta),
         delta_dot_rad_s=float(delta_dot),
         steer_ref_rad=float(ref),
+        steer_ref_next_rad=float(ref_next),
+        disturbance_nm=c_out.disturbance_nm,
         roll_rad=roll,
         yaw_rad=float(x[sharp.PSI]),
         yaw_rate_rad_s=float(x[sharp.YAW_RATE]),
         lateral_velocity_m_s=float(x[sharp.V_LAT]),
         fallen=abs(roll) > p.roll_limit_rad,
     )
-    return HapticState(x, pid_state, s.blend_offset_rad, t), voltage, out
+    return HapticState(x, c_state, s.blend_offset_rad, t), c_out.voltage_v, out
 
 
 def retune(
@@ -97,5 +118,17 @@ def retune(
 ) -> HapticState:
     """Bumpless PID gain change (the integrator is shifted so the output is continuous)."""
     delta, _ = sharp.steer_outputs(s.bike_x)
-    pid_state = pid_mod.pid_retune(old, new, s.pid, float(delta), theta_rad, dt=dt)
-    return HapticState(s.bike_x, pid_state, s.blend_offset_rad, s.time_since_arm_s)
+    pid_state = pid_mod.pid_retune(old, new, s.controller.pid, float(delta), theta_rad, dt=dt)
+    return replace(s, controller=replace(s.controller, pid=pid_state))
+
+
+def redesign_transparency(
+    s: HapticState, bank: ctl.ControllerBank, theta_rad: float, current_a: float
+) -> HapticState:
+    """A new transparency design: its observer restarts at the measurement, carrying d̂ over
+    (so the compensation does not drop for the observer's settling time)."""
+    old = s.controller.transparency.z_hat
+    fresh = tr.transparency_initial_state(bank.transparency, theta_rad, current_a)
+    z = np.array(fresh.z_hat)
+    z[tr.Z_DIST] = old[tr.Z_DIST]
+    return replace(s, controller=replace(s.controller, transparency=tr.TransparencyState(z)))

@@ -291,3 +291,25 @@ def default_gains() -> PidGains:
     deflects the bar by 0.036 rad at most, the integral removes it (poles in the docs).
     """
     return PidGains(kp=100.0, ki=200.0, kd=0.5, derivative_filter_s=0.005, output_limit_v=24.0)
+
+
+def linear_realization(
+    g: PidGains, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(A_c, B_c, C_c, D_c)`` of the unsaturated PID (see :mod:`core.haptic_analysis`).
+
+    ``ξ_k = A_c ξ_{k−1} + B_c v_k``, ``u_k = C_c ξ_{k−1} + D_c v_k`` with
+    ``ξ_k = [I_{k+1}, σ_{k+1}]`` (the integral term and the derivative filter's minimal state
+    of :func:`closed_loop_poles`) and ``v = [θ_h, i, u_{k−1}, δ_k, δ_{k+1|k}]``: eq. (14)-(16),
+    ``u_k = K_p (δ_k − θ_k) + I_k + σ_k − c θ_k``.
+    """
+    _check_dt(dt)
+    a, c = _derivative_coefficients(g, dt)
+    A = np.array([[1.0, 0.0], [0.0, a]])
+    B = np.zeros((2, 5))
+    B[0, 0], B[0, 3] = -g.ki * dt, g.ki * dt
+    B[1, 0] = c * (1.0 - a)
+    C = np.array([[1.0, 1.0]])
+    D = np.zeros((1, 5))
+    D[0, 0], D[0, 3] = -(g.kp + c), g.kp
+    return A, B, C, D

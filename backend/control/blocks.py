@@ -9,15 +9,18 @@ and all three can be compared live.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from backend.rigfile import HandlebarConfig
+from core import controllers as ctl
 from core import direct as dr
 from core import friction as fr
 from core import observer as ob
 from core import pid, sharp
+from core import transparency as tr
 from core.handlebar import HandlebarParams
 
 
@@ -56,6 +59,40 @@ class ControlDesign:
     estimators: EstimatorBank
     pid: pid.PidGains
     bike: sharp.DiscreteSharp
+    controllers: ctl.ControllerBank | None = None  # None: the paper's PID, default tuning
+
+    def __post_init__(self) -> None:
+        # One source of truth for the PID gains: `replace(design, pid=...)` keeps the bank
+        # in step (the console changes gains that way).
+        bank = self.controllers
+        if bank is None:
+            bank = ctl.design_bank(
+                "paper", self.plant, self.dt, self.pid, tr.default_transparency_gains()
+            )
+        elif bank.pid != self.pid:
+            bank = replace(bank, pid=self.pid)
+        object.__setattr__(self, "controllers", bank)
+
+    @property
+    def bank(self) -> ctl.ControllerBank:
+        assert self.controllers is not None  # filled in __post_init__
+        return self.controllers
+
+    @property
+    def controller_kind(self) -> str:
+        return self.bank.kind
+
+
+def controller_from_settings(settings: Any) -> tuple[str, tr.TransparencyGains]:
+    """``[controller]`` of the settings: the active kind and the transparency tuning."""
+    c = settings.controller
+    gains = tr.TransparencyGains(
+        tracking_time_constant_s=c.tracking_time_constant_s,
+        dob_bandwidth_hz=c.dob_bandwidth_hz,
+        dob_order=c.dob_order,
+        output_limit_v=c.output_limit_v,
+    )
+    return c.kind, gains
 
 
 def build_estimators(
@@ -101,6 +138,8 @@ def build_design(
     sensors: HandlebarConfig,
     torque_random_walk_nm_per_sqrt_s: float,
     direct_cutoff_hz: float,
+    controller_kind: str = "paper",
+    transparency_gains: tr.TransparencyGains | None = None,
 ) -> ControlDesign:
     """Design every block for ``plant`` at ``dt``. Raises ValueError on an impossible spec."""
     if observer.kind not in ("luenberger", "kalman"):
@@ -120,6 +159,13 @@ def build_design(
         estimators=estimators,
         pid=gains,
         bike=bike,
+        controllers=ctl.design_bank(
+            controller_kind,
+            plant,
+            dt,
+            gains,
+            transparency_gains or tr.default_transparency_gains(),
+        ),
     )
 
 

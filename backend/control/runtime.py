@@ -241,13 +241,16 @@ class ControlRuntime:
             # ---- mode logic
             if self._mode is Mode.RUN:
                 assert self._haptic_state is not None
+                # the controller's voltage goes through the same clamp, slew and trips below
                 self._haptic_state, voltage, bike = haptic.haptic_step(
                     self._haptic,
-                    self._design.pid,
+                    self._design.bank,
                     self._design.bike,
                     self._haptic_state,
                     tau_hat,
                     angle,
+                    current,
+                    self._voltage_prev,
                     self.dt,
                 )
                 ref, delta_dot = bike.steer_ref_rad, bike.delta_dot_rad_s
@@ -500,7 +503,7 @@ class ControlRuntime:
                 raise cmd.CommandRefusedError(
                     "drive_fault", f"the drive reports {status.state} (flags {status.fault_flags})"
                 )
-            self._haptic_state = haptic.haptic_initial(m.angle_rad, self._design.bike)
+            self._haptic_state = haptic.haptic_initial(m.angle_rad, m.current_a, self._design.bank)
             self._mode = Mode.RUN
             return "armed"
         if isinstance(c, cmd.Disarm):
@@ -576,6 +579,10 @@ class ControlRuntime:
             self._haptic_state = haptic.retune(
                 self._haptic_state, old.pid, new.pid, m.angle_rad, self.dt
             )
+            if new.bank.transparency is not old.bank.transparency:
+                self._haptic_state = haptic.redesign_transparency(
+                    self._haptic_state, new.bank, m.angle_rad, m.current_a
+                )
         self._design = replace(new, bike=old.bike) if new.bike is None else new
 
     # ----------------------------------------------------------------- status

@@ -1,0 +1,330 @@
+"""Transparency controller: the handlebar renders the bike's steer angle (issue 12).
+
+The paper's PID (eq. 14-16) treats the rider's torque as an unknown disturbance that a soft
+spring (``K_p`` ≈ 250 N m/rad at the bar) and a slow integral must fight, so the rider pushes
+the bar where the bike would not go. Here the controller *knows* the handlebar model (eq. 11-13)
+and inverts it, sample by sample, with exact ZOH:
+
+1. **Disturbance observer (DOB).** The handlebar state is augmented with a lumped external
+   torque ``d = τ_h − τ_sp`` (rider plus dry friction, held over the sample) and estimated from
+   the measured angle and current with the paper's own observer structure (eq. 18-20, built by
+   :func:`core.observer.design_luenberger` from the same plant matrices, with no friction model:
+   the friction is *part of* ``d``), but with poles much faster than the 0.2 s torque estimator.
+2. **One-step model inversion (feed-forward + feedback).** With ``x̂ = [θ̂_h, î, θ̂̇_h, d̂]``
+   after the measurement of tick ``k``, the exact discrete model predicts
+
+       θ_{k+1} = a_θ · x̂_k + b_θ u_k          (a_θ: the θ row of Ad, d held; b_θ = ∂θ_{k+1}/∂u_k)
+
+   and ``u_k`` is chosen so that the prediction lands on
+
+       θ*_{k+1} = δ_{k+1|k} − λ (δ_k − θ̂_k),    λ = exp(−dt / T_e)
+
+   where ``δ_{k+1|k}`` is the bike model's one-step prediction (eq. 1, 10, rider torque held).
+   Hence ``e_{k+1} = λ e_k`` for the nominal plant. Unfolded, ``u_k`` is the discrete,
+   exact form of the continuous feed-forward ``u = R/(N_1 k_t)·(J_eq δ̈ + β_eq δ̇ − d̂) +
+   k_e N_1 δ̇ + L di/dt`` (reference motion through the motor model, the rider torque and
+   friction cancelled through ``d̂``) plus a stiff feedback ``(1 − λ)/b_θ`` [V/rad] on the
+   tracking error (≈ 1000 N m/rad at the bar for the shipped constants, four times the PID).
+
+The controller outputs a voltage like the PID: the runtime's clamp, slew limit and trips act
+on it the same way, and the DOB is fed the voltage *really applied* (after the clamp and slew),
+so a saturated command cannot wind it up. Closed-loop poles with the bar, motor, torque
+estimator, bike and the rider's hands: :mod:`core.haptic_analysis`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from core import observer as ob
+from core.discretize import zoh
+from core.handlebar import HandlebarParams
+
+__all__ = [
+    "TransparencyController",
+    "TransparencyGains",
+    "TransparencyState",
+    "default_transparency_gains",
+    "design_transparency",
+    "transparency_initial_state",
+    "transparency_step",
+]
+
+
+@dataclass(frozen=True)
+class TransparencyGains:
+    """Tuning of the transparency controller.
+
+    Attributes
+    ----------
+    tracking_time_constant_s : float
+        ``T_e``: the nominal tracking error decays as ``e^{−t/T_e}`` (``λ = e^{−dt/T_e}`` per
+        sample); 0 is deadbeat [s].
+    dob_bandwidth_hz : float
+        ``f_d``: the DOB's unmeasured-state error poles are a Butterworth pattern of radius
+        ``2π f_d`` mapped by ``z = e^{s dt}`` [Hz].
+    dob_order : int
+        Disturbance model: 1 = constant (``ḋ = 0``), 2 = ramp (``d̈ = 0``, one more state: the
+        estimate then follows a ramping rider torque without lag).
+    output_limit_v : float
+        The controller's own output clamp ``±`` this [V] (the runtime clamps again).
+    """
+
+    tracking_time_constant_s: float
+    dob_bandwidth_hz: float
+    dob_order: int
+    output_limit_v: float
+
+    def __post_init__(self) -> None:
+        for name in ("tracking_time_constant_s", "dob_bandwidth_hz", "output_limit_v"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"TransparencyGains.{name} must be a number, got {value!r}")
+            if not math.isfinite(value) or value < 0.0:
+                raise ValueError(
+                    f"TransparencyGains.{name} must be non-negative and finite, got {value!r}"
+                )
+        if self.output_limit_v == 0.0 or self.dob_bandwidth_hz == 0.0:
+            raise ValueError("TransparencyGains.output_limit_v and dob_bandwidth_hz must be > 0")
+        if self.dob_order not in (1, 2) or isinstance(self.dob_order, bool):
+            raise ValueError(f"TransparencyGains.dob_order must be 1 or 2, got {self.dob_order!r}")
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "tracking_time_constant_s": self.tracking_time_constant_s,
+            "dob_bandwidth_hz": self.dob_bandwidth_hz,
+            "dob_order": self.dob_order,
+            "output_limit_v": self.output_limit_v,
+        }
+
+
+def default_transparency_gains() -> TransparencyGains:
+    """The shipped design (bench/results/haptic.md)."""
+    return TransparencyGains(
+        tracking_time_constant_s=0.005,
+        dob_bandwidth_hz=8.0,
+        dob_order=2,
+        output_limit_v=24.0,
+    )
+
+
+# DOB state z = [θ_h, i, θ̇_h, d, ḋ]: the observer's order (core.observer), then the lumped
+# disturbance and (order 2) its rate.
+Z_THETA, Z_CURRENT, Z_OMEGA, Z_DIST, Z_DIST_RATE = 0, 1, 2, 3, 4
+
+
+@dataclass(frozen=True, eq=False)
+class TransparencyController:
+    """A designed controller: the DOB and the inversion coefficients. Immutable.
+
+    Attributes
+    ----------
+    gains : TransparencyGains
+    plant : HandlebarParams
+        The nominal plant it was designed for.
+    dt : float
+        Sample time [s].
+    Ad, bd : ndarray
+        Exact ZOH of the DOB model (``n = 3 + dob_order`` states), voltage column ``bd``.
+    C : ndarray, shape (2, n)
+        Measured ``[θ_h, i]``.
+    gain : ndarray, shape (n, 2)
+        Current-form DOB gain ``M``.
+    poles : ndarray
+        Designed DOB error poles ``eig((I − M C) Ad)``.
+    decay : float
+        ``λ`` [-].
+    """
+
+    gains: TransparencyGains
+    plant: HandlebarParams
+    dt: float
+    Ad: np.ndarray
+    bd: np.ndarray
+    C: np.ndarray
+    gain: np.ndarray
+    poles: np.ndarray
+    decay: float
+
+    @property
+    def theta_per_volt(self) -> float:
+        """``b_θ = ∂θ_{k+1}/∂u_k`` [rad/V]."""
+        return float(self.bd[Z_THETA])
+
+    @property
+    def stiffness_v_per_rad(self) -> float:
+        """Feedback on the tracking error, ``(1 − λ)/b_θ`` [V/rad]."""
+        return (1.0 - self.decay) / self.theta_per_volt
+
+
+def dob_model(plant: HandlebarParams, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous ``(A, b_u, C)`` of the DOB: eq. (18)-(19)'s augmented model with the rider
+    torque read as the lumped ``d = τ_h − τ_sp`` and, for ``order = 2``, ``ḋ`` as a state."""
+    A_o, B_o, C_o = ob.augmented_model(plant)
+    n = 3 + order
+    A = np.zeros((n, n))
+    A[:4, :4] = A_o
+    if order == 2:
+        A[Z_DIST, Z_DIST_RATE] = 1.0
+    b_u = np.zeros(n)
+    b_u[:4] = B_o[:, 0]
+    C = np.zeros((2, n))
+    C[:, :4] = C_o
+    return A, b_u, C
+
+
+def _butterworth(n: int) -> np.ndarray:
+    """Unit-radius Butterworth poles, exact conjugate pairs (``place_poles`` checks them)."""
+    poles: list[complex] = []
+    for k in range(n // 2):
+        p = complex(np.exp(1j * np.pi * (2 * k + n + 1) / (2 * n)))
+        poles += [p, p.conjugate()]
+    if n % 2:
+        poles.append(-1.0 + 0.0j)
+    return np.array(poles)
+
+
+def design_transparency(
+    plant: HandlebarParams, dt: float, gains: TransparencyGains
+) -> TransparencyController:
+    """Design the DOB and the inversion for ``plant`` at ``dt``. Raises ValueError on an
+    impossible specification.
+
+    Notes
+    -----
+    Same structure as the paper-observer design (core.observer.design_luenberger): the measured
+    angle and current are taken as measured (their error poles at 0) and the unmeasured states
+    ``u = [θ̇_h, d (, ḋ)]`` are corrected from the angle innovation, ``e_u⁺ = (A_uu − m A_θu)
+    e_u``: a single-output placement of a Butterworth pattern of radius ``2π f_d``.
+    """
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+    A, b_u, C = dob_model(plant, gains.dob_order)
+    Ad, Bd = zoh(A, b_u, dt)  # exact for u and d held (order 1) or d ramping (order 2)
+    n = A.shape[0]
+    unmeasured = list(range(2, n))
+    s_poles = 2.0 * math.pi * gains.dob_bandwidth_hz * _butterworth(len(unmeasured))
+    z_poles = np.exp(s_poles * dt)
+    A_uu = Ad[np.ix_(unmeasured, unmeasured)]
+    a_theta_u = Ad[np.ix_([Z_THETA], unmeasured)]
+    m = signal.place_poles(A_uu.T, a_theta_u.T, z_poles).gain_matrix.T
+    M = np.zeros((n, 2))
+    M[Z_THETA, 0] = 1.0
+    M[Z_CURRENT, 1] = 1.0
+    M[unmeasured, 0] = m[:, 0]
+    poles = np.linalg.eigvals((np.eye(n) - M @ C) @ Ad)
+    if np.any(np.abs(poles) >= 1.0):
+        raise ValueError(f"DOB error poles outside the unit circle: {poles}")
+    decay = 0.0 if gains.tracking_time_constant_s == 0.0 else math.exp(
+        -dt / gains.tracking_time_constant_s
+    )
+    bd = Bd[:, 0]
+    if not bd[Z_THETA] > 0.0:
+        raise ValueError("the plant does not move the handlebar with voltage over one sample")
+    for arr in (Ad, bd, C, M):
+        arr.flags.writeable = False
+    return TransparencyController(
+        gains=gains,
+        plant=plant,
+        dt=float(dt),
+        Ad=Ad,
+        bd=bd,
+        C=C,
+        gain=M,
+        poles=np.sort_complex(poles.astype(complex)),
+        decay=decay,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class TransparencyState:
+    """Controller memory: the DOB estimate ``ẑ = [θ̂_h, î, θ̂̇_h, d̂ (, ḋ̂)]`` after a sample."""
+
+    z_hat: np.ndarray
+
+
+@dataclass(frozen=True)
+class TransparencyOutputs:
+    """What the controller computed at one sample (telemetry, tests)."""
+
+    voltage_v: float
+    disturbance_nm: float  # d̂ = τ̂_h − τ_sp, lumped
+    velocity_rad_s: float  # θ̂̇_h of the DOB
+
+
+def transparency_initial_state(
+    c: TransparencyController, angle_rad: float, current_a: float
+) -> TransparencyState:
+    """At rest on the current measurement, no disturbance known."""
+    z = np.zeros(c.Ad.shape[0])
+    z[Z_THETA], z[Z_CURRENT] = angle_rad, current_a
+    return TransparencyState(z)
+
+
+def transparency_step(
+    c: TransparencyController,
+    s: TransparencyState,
+    reference_rad: float,
+    reference_next_rad: float,
+    angle_rad: float,
+    current_a: float,
+    voltage_prev_v: float,
+) -> tuple[TransparencyState, TransparencyOutputs]:
+    """One sample: DOB update with the measurement, then the one-step inversion.
+
+    Parameters
+    ----------
+    reference_rad : float
+        ``δ_k``, the reference at this sample [rad].
+    reference_next_rad : float
+        ``δ_{k+1|k}``, its one-step prediction (bike model, torque held) [rad].
+    angle_rad, current_a : float
+        Measured ``θ_h`` and ``i`` at this sample.
+    voltage_prev_v : float
+        The voltage really applied over the elapsed sample (after clamp and slew) [V].
+
+    Notes
+    -----
+    ``ẑ_k = z̄ + M (y − C z̄)``, ``z̄ = Ad ẑ_{k−1} + b_d u_{k−1}`` (eq. 18-20, current form);
+    ``u_k = sat([δ_{k+1|k} − λ (δ_k − θ̂_k) − a_θ · ẑ_k] / b_θ)``, ``a_θ`` the θ row of ``Ad``.
+    """
+    z_bar = c.Ad @ s.z_hat + c.bd * voltage_prev_v
+    z_hat = z_bar + c.gain @ (np.array([angle_rad, current_a]) - c.C @ z_bar)
+    target = reference_next_rad - c.decay * (reference_rad - z_hat[Z_THETA])
+    unsaturated = (target - float(c.Ad[Z_THETA] @ z_hat)) / c.theta_per_volt
+    limit = c.gains.output_limit_v
+    voltage = min(max(unsaturated, -limit), limit)
+    return TransparencyState(z_hat), TransparencyOutputs(
+        voltage_v=float(voltage),
+        disturbance_nm=float(z_hat[Z_DIST]),
+        velocity_rad_s=float(z_hat[Z_OMEGA]),
+    )
+
+
+def linear_realization(
+    c: TransparencyController,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(A_c, B_c, C_c, D_c)`` of the unsaturated controller (see :mod:`core.haptic_analysis`).
+
+    ``ξ_k = A_c ξ_{k−1} + B_c v_k``, ``u_k = C_c ξ_{k−1} + D_c v_k``, ``ξ = ẑ`` (the DOB state),
+    ``v = [θ_h, i, u_{k−1}, δ_k, δ_{k+1|k}]``. Derived from the formulas of
+    :func:`transparency_step`, not from running it (tests compare the two).
+    """
+    n = c.Ad.shape[0]
+    IMC = np.eye(n) - c.gain @ c.C
+    A_c = IMC @ c.Ad
+    B_c = np.zeros((n, 5))
+    B_c[:, 0:2] = c.gain
+    B_c[:, 2] = IMC @ c.bd
+    g = -np.array(c.Ad[Z_THETA], dtype=float)
+    g[Z_THETA] += c.decay
+    g /= c.theta_per_volt
+    C_c = (g @ A_c).reshape(1, n)
+    D_c = (g @ B_c).reshape(1, 5)
+    D_c[0, 3] += -c.decay / c.theta_per_volt
+    D_c[0, 4] += 1.0 / c.theta_per_volt
+    return A_c, B_c, C_c, D_c
