@@ -47,8 +47,19 @@ def test_starts_idle_with_zero_command(console):
     assert console.rig.drive.applied_voltage_v == 0.0
 
 
-def test_paper_fig8_fig9_rider_step(console):
-    """10 N m rider step in RUN: the observer converges to it, the handlebar tracks δ."""
+@pytest.fixture
+def paper_console(tmp_path):
+    settings = load_settings(paths={"data_dir": tmp_path}, controller={"kind": "paper"})
+    c = Console(settings, lockstep=True, with_viewer=False)
+    yield c
+    c.stop()
+
+
+def test_paper_fig8_fig9_rider_step(paper_console):
+    """10 N m rider step in RUN under the paper's PID: the observer converges to it, the
+    handlebar tracks δ (the transparency controller: tests/test_transparency.py)."""
+    console = paper_console
+    assert console.runtime.design.controller_kind == "paper"
     run(console, 20)
     assert console.arm() == ("armed", "RUN")
     run(console, 150)  # the arm blend (1 s) is over
@@ -195,20 +206,39 @@ def test_identification_run_recovers_and_applies(console):
     assert math.isfinite(s.rider_torque_nm)
 
 
-def test_switching_the_active_observer_restarts_nothing(console):
-    """Both observers run every tick: switching the active one keeps both estimates going."""
+def test_switching_the_active_observer_restarts_nothing(console, tmp_path):
+    """Both observers run every tick: switching the active one keeps both estimates going, as
+    on a twin console that did not switch (the switch changes the bike's input, so the
+    two loops part by one tick of different voltage, and a stuck bar leaves the estimate
+    free within ±β_s: 1 N m; a restart would be ~5 N m off)."""
     from backend.control.blocks import ObserverConfig
 
-    run(console, 10)
-    console.arm()
-    console.set_rider(RiderProfile(kind="step", torque_nm=5.0))
-    before = run(console, 100)[-1]
-    cfg = console.observer_config
-    console.set_observer(ObserverConfig("kalman", cfg.settling_time_s, cfg.overshoot, cfg.poles))
-    after = run(console, 1)[0]
+    twin = Console(
+        load_settings(
+            paths={"data_dir": tmp_path / "twin"},
+            rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
+        ),
+        lockstep=True,
+        with_viewer=False,
+    )
+    try:
+        for c in (console, twin):
+            run(c, 10)
+            c.arm()
+            c.set_rider(RiderProfile(kind="step", torque_nm=5.0))
+            run(c, 100)
+        cfg = console.observer_config
+        console.set_observer(
+            ObserverConfig("kalman", cfg.settling_time_s, cfg.overshoot, cfg.poles)
+        )
+        twin.set_observer(twin.observer_config)  # same number of ticks, no switch
+        after, same = run(console, 1)[0], run(twin, 1)[0]
+    finally:
+        twin.stop()
     assert console.runtime.design.observer_kind == "kalman"
     assert after.rider_torque_nm == after.rider_torque_kalman_nm
-    assert abs(after.rider_torque_luenberger_nm - before.rider_torque_luenberger_nm) < 0.5
-    assert abs(after.rider_torque_kalman_nm - before.rider_torque_kalman_nm) < 0.5
+    assert abs(after.rider_torque_luenberger_nm - same.rider_torque_luenberger_nm) < 1.0
+    assert abs(after.rider_torque_kalman_nm - same.rider_torque_kalman_nm) < 1.0
+    assert abs(after.rider_torque_kalman_nm - 5.0) < 2.0  # converged, not restarted
     with pytest.raises(ConsoleError):
         console.set_observer(ObserverConfig("magic", 0.2, 0.05, None))
