@@ -1,0 +1,138 @@
+"""Transparency controller (issue 12): analytic error decay, disturbance observer, linear
+realizations against the step functions, registry, and the console in RUN on the sim rig."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core import controllers as ctl
+from core import handlebar as hb
+from core import pid
+from core import transparency as tr
+from core.registry import UnknownKindError
+
+PLANT = hb.HandlebarParams.from_identified(
+    J_eq=0.0415, beta_eq_prime=13.956, beta_s=1.734, R=0.4, L=0.4e-3, k_t=0.1, k_e=0.1, N_1=10.0
+)
+LINEAR = hb.HandlebarParams(**{**PLANT.__dict__, "beta_s": 0.0})
+DT = 0.01
+
+
+def _run_linear(c, reference, torque, n, preview=True):
+    """transparency_step on the exact ZOH of eq. (12) (no friction), voltage held one period."""
+    model = hb.discretize(LINEAR, DT)
+    x = np.zeros(3)
+    s = tr.transparency_initial_state(c, 0.0, 0.0)
+    u = 0.0
+    theta, d_hat = [], []
+    for k in range(n):
+        x = hb.step(model, x, tau_h=torque(k), u=u, tau_sp=0.0)
+        s, out = tr.transparency_step(
+            c, s, reference(k), reference(k + int(preview)), x[hb.X_THETA], x[hb.X_CURRENT], u
+        )
+        u = out.voltage_v
+        theta.append(x[hb.X_THETA])
+        d_hat.append(out.disturbance_nm)
+    return np.array(theta), np.array(d_hat)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_tracking_error_decays_by_lambda_per_sample_once_the_dob_has_converged(order):
+    """Nominal plant, constant rider torque: after the DOB has settled, an unforeseen reference
+    step's error obeys e_{k+1} = λ e_k exactly (the design equation), λ = exp(−dt/T_e);
+    foreseen (the bike's one-step preview), the bar lands on it in one sample."""
+    gains = tr.TransparencyGains(0.02, 8.0, order, 1e6)
+    c = tr.design_transparency(LINEAR, DT, gains)
+    ref = lambda k: 0.0 if k < 200 else 0.01  # noqa: E731
+    theta, _ = _run_linear(c, ref, lambda k: 7.0, 260)
+    np.testing.assert_allclose(theta[200:], 0.01, rtol=1e-9)
+    theta, d_hat = _run_linear(c, ref, lambda k: 7.0, 260, preview=False)
+    assert d_hat[199] == pytest.approx(7.0, abs=1e-9)  # the DOB knows the rider torque
+    assert abs(theta[199]) < 1e-9  # and the bar stays on the reference against it
+    e = 0.01 - theta[200:230]  # θ_200 is before the new reference acts
+    np.testing.assert_allclose(e[1:] / e[:-1], np.exp(-DT / 0.02), rtol=1e-6)
+
+
+def test_ramp_torque_needs_the_second_order_dob():
+    """A ramping rider torque: the order-2 DOB tracks it without lag (the bar holds the
+    reference), order 1 lags by a constant and leaves a standing error (its disturbance model is a constant). The torque is a staircase (held over each
+    sample), which a ramp model reads as the ramp through its mid-points: half a step ahead."""
+    ramp = lambda k: 0.05 * k  # noqa: E731  N m per sample
+    for order, tol in ((2, 1e-3), (1, None)):
+        c = tr.design_transparency(LINEAR, DT, tr.TransparencyGains(0.01, 8.0, order, 1e6))
+        theta, d_hat = _run_linear(c, lambda k: 0.0, ramp, 400)
+        lag = ramp(399) - d_hat[-1]
+        if tol is not None:
+            assert abs(lag + 0.5 * 0.05) < tol and np.max(np.abs(theta[-50:])) < 1e-8
+        else:
+            assert lag > 0.1 and np.min(np.abs(theta[-50:])) > 1e-4  # a standing error
+
+
+def test_linear_realization_equals_the_step_function():
+    rng = np.random.default_rng(1)
+    c = tr.design_transparency(PLANT, DT, tr.TransparencyGains(0.005, 8.0, 2, 1e9))
+    A, B, C, D = tr.linear_realization(c)
+    s = tr.transparency_initial_state(c, 0.0, 0.0)
+    xi = s.z_hat.copy()
+    for _ in range(50):
+        v = rng.normal(scale=[0.01, 1.0, 1.0, 0.01, 0.01])  # unsaturated: limit 1e9 V
+        s, out = tr.transparency_step(c, s, v[3], v[4], v[0], v[1], v[2])
+        u_lin = float((C @ xi + D @ v)[0])
+        xi = A @ xi + B @ v
+        np.testing.assert_allclose(xi, s.z_hat, rtol=1e-10, atol=1e-12)
+        assert out.voltage_v == pytest.approx(u_lin, rel=1e-9, abs=1e-9)
+
+
+def test_pid_linear_realization_equals_pid_step():
+    rng = np.random.default_rng(2)
+    g = pid.PidGains(kp=100.0, ki=200.0, kd=0.5, derivative_filter_s=0.005, output_limit_v=1e9)
+    A, B, C, D = pid.linear_realization(g, DT)
+    s = pid.pid_initial_state(0.0)
+    xi = np.zeros(2)  # [I_1, σ_1] after the initial state (θ_{-1} = 0)
+    for _ in range(50):
+        v = rng.normal(scale=[0.01, 1.0, 1.0, 0.01, 0.01])
+        s, u = pid.pid_step(g, s, v[3], v[0], DT)
+        u_lin = float((C @ xi + D @ v)[0])
+        xi = A @ xi + B @ v
+        assert u == pytest.approx(u_lin, rel=1e-9, abs=1e-9)
+        assert xi[0] == pytest.approx(s.integral_v, rel=1e-9, abs=1e-12)
+
+
+def test_gains_are_validated():
+    with pytest.raises(ValueError, match="dob_order"):
+        tr.TransparencyGains(0.01, 8.0, 3, 24.0)
+    with pytest.raises(ValueError, match="non-negative"):
+        tr.TransparencyGains(-0.01, 8.0, 2, 24.0)
+    with pytest.raises(ValueError, match="must be > 0"):
+        tr.TransparencyGains(0.01, 0.0, 2, 24.0)
+    with pytest.raises(ValueError, match="outside the unit circle|place"):
+        tr.design_transparency(PLANT, DT, tr.TransparencyGains(0.01, 1e4, 2, 24.0))
+
+
+def test_registry_lists_both_kinds_and_refuses_unknown():
+    assert ctl.CONTROLLERS.names() == ("transparent", "paper")
+    with pytest.raises(UnknownKindError, match="known: transparent, paper"):
+        ctl.design_bank("magic", PLANT, DT, pid.default_gains(), tr.default_transparency_gains())
+
+
+def test_inactive_pid_tracks_the_applied_voltage_for_a_bumpless_switch():
+    """While the transparency controller drives, the PID's output follows the applied voltage,
+    so a switch to `paper` starts from the voltage being applied (no jump)."""
+    model = hb.discretize(LINEAR, DT)
+    bank = ctl.design_bank("transparent", LINEAR, DT, pid.default_gains(),
+                           tr.default_transparency_gains())
+    paper = ctl.ControllerBank("paper", bank.pid, bank.transparency)
+    x, s, u = np.zeros(3), ctl.controller_initial(bank, 0.0, 0.0), 0.0
+    for k in range(100):
+        x = hb.step(model, x, tau_h=5.0, u=u, tau_sp=0.0)
+        ref = 0.002 * np.sin(0.1 * k)
+        s, out = ctl.controller_step(bank, s, ref, ref, x[2], x[1], u, DT)
+        u = out.voltage_v
+    x = hb.step(model, x, tau_h=5.0, u=u, tau_sp=0.0)
+    ref = 0.002 * np.sin(0.1 * 100)
+    _, as_transparent = ctl.controller_step(bank, s, ref, ref, x[2], x[1], u, DT)
+    _, as_paper = ctl.controller_step(paper, s, ref, ref, x[2], x[1], u, DT)
+    assert abs(u) > 1.0  # it is holding the rider's torque
+    assert abs(as_paper.voltage_v - u) < 0.2 * abs(u)
+    assert abs(as_transparent.voltage_v - u) < 0.2 * abs(u)
