@@ -15,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from core import controllers as ctl
-from core import haptic
+from core import haptic, sharp
 from core import observer as ob
-from core import sharp
 from core.rider import RiderProfile
 from core.rig_sim import RigSimParams, rig_initial_state, rig_step
 

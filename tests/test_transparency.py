@@ -56,8 +56,9 @@ def test_tracking_error_decays_by_lambda_per_sample_once_the_dob_has_converged(o
 
 def test_ramp_torque_needs_the_second_order_dob():
     """A ramping rider torque: the order-2 DOB tracks it without lag (the bar holds the
-    reference), order 1 lags by a constant and leaves a standing error (its disturbance model is a constant). The torque is a staircase (held over each
-    sample), which a ramp model reads as the ramp through its mid-points: half a step ahead."""
+    reference); order 1 lags by a constant and leaves a standing error. The torque is a
+    staircase (held over each sample), which a ramp model reads as the ramp through its
+    mid-points: half a step ahead."""
     ramp = lambda k: 0.05 * k  # noqa: E731  N m per sample
     for order, tol in ((2, 1e-3), (1, None)):
         c = tr.design_transparency(LINEAR, DT, tr.TransparencyGains(0.01, 8.0, order, 1e6))
@@ -106,7 +107,7 @@ def test_gains_are_validated():
         tr.TransparencyGains(-0.01, 8.0, 2, 24.0)
     with pytest.raises(ValueError, match="must be > 0"):
         tr.TransparencyGains(0.01, 0.0, 2, 24.0)
-    with pytest.raises(ValueError, match="outside the unit circle|place"):
+    with pytest.raises(ValueError, match=r"outside the unit circle|place"):
         tr.design_transparency(PLANT, DT, tr.TransparencyGains(0.01, 1e4, 2, 24.0))
 
 
