@@ -75,12 +75,16 @@ def design_bank(
     dt: float,
     pid_gains: pid_mod.PidGains,
     transparency_gains: tr.TransparencyGains,
+    encoder_quantum_rad: float = 0.0,
 ) -> ControllerBank:
-    """Design both for ``plant`` at ``dt``; ValueError on an impossible specification."""
+    """Design both for ``plant`` at ``dt``; ValueError on an impossible specification.
+    The transparency controller ignores moves below half an encoder count."""
     return ControllerBank(
         kind=kind,
         pid=pid_gains,
-        transparency=tr.design_transparency(plant, dt, transparency_gains),
+        transparency=tr.design_transparency(
+            plant, dt, transparency_gains, deadband_rad=0.5 * encoder_quantum_rad
+        ),
     )
 
 

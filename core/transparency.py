@@ -138,6 +138,9 @@ class TransparencyController:
         Designed DOB error poles ``eig((I − M C) Ad)``.
     decay : float
         ``λ`` [-].
+    deadband_rad : float
+        Commanded one-sample moves smaller than this are dropped (half an encoder count: the
+        encoder cannot see them) [rad].
     """
 
     gains: TransparencyGains
@@ -149,6 +152,7 @@ class TransparencyController:
     gain: np.ndarray
     poles: np.ndarray
     decay: float
+    deadband_rad: float = 0.0
 
     @property
     def theta_per_volt(self) -> float:
@@ -189,7 +193,7 @@ def _butterworth(n: int) -> np.ndarray:
 
 
 def design_transparency(
-    plant: HandlebarParams, dt: float, gains: TransparencyGains
+    plant: HandlebarParams, dt: float, gains: TransparencyGains, deadband_rad: float = 0.0
 ) -> TransparencyController:
     """Design the DOB and the inversion for ``plant`` at ``dt``. Raises ValueError on an
     impossible specification.
@@ -237,6 +241,7 @@ def design_transparency(
         gain=M,
         poles=np.sort_complex(poles.astype(complex)),
         decay=decay,
+        deadband_rad=float(deadband_rad),
     )
 
 
@@ -290,11 +295,17 @@ def transparency_step(
     Notes
     -----
     ``ẑ_k = z̄ + M (y − C z̄)``, ``z̄ = Ad ẑ_{k−1} + b_d u_{k−1}`` (eq. 18-20, current form);
-    ``u_k = sat([δ_{k+1|k} − λ (δ_k − θ̂_k) − a_θ · ẑ_k] / b_θ)``, ``a_θ`` the θ row of ``Ad``.
+    ``u_k = sat([θ* − a_θ · ẑ_k] / b_θ)``, ``a_θ`` the θ row of ``Ad``, with
+    ``θ* = δ_{k+1|k} − λ (δ_k − θ̂_k)`` moved towards ``θ̂_k`` by ``deadband_rad`` (0 within it).
     """
     z_bar = c.Ad @ s.z_hat + c.bd * voltage_prev_v
     z_hat = z_bar + c.gain @ (np.array([angle_rad, current_a]) - c.C @ z_bar)
     target = reference_next_rad - c.decay * (reference_rad - z_hat[Z_THETA])
+    # Below the encoder's resolution the error is not observable: acting on it would only
+    # integrate noise into the motor current while static friction holds the bar (and the
+    # torque estimate would read that current as a rider torque, steering the bike).
+    step = target - z_hat[Z_THETA]
+    target = z_hat[Z_THETA] + math.copysign(max(abs(step) - c.deadband_rad, 0.0), step)
     unsaturated = (target - float(c.Ad[Z_THETA] @ z_hat)) / c.theta_per_volt
     limit = c.gains.output_limit_v
     voltage = min(max(unsaturated, -limit), limit)

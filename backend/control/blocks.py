@@ -165,6 +165,7 @@ def build_design(
             dt,
             gains,
             transparency_gains or tr.default_transparency_gains(),
+            encoder_quantum_rad=2.0 * math.pi / sensors.encoder_counts_per_rev,
         ),
     )
 
