@@ -235,9 +235,10 @@ def linear_loop(
     plant: HandlebarParams | None = None,
     hands: ha.Hands | None = None,
     delay_samples: int = 0,
+    blocks: LoopBlocks | None = None,
 ) -> tuple[ha.ClosedLoop, np.ndarray]:
     """The whole loop as one linear system and the held bike's own poles (its reference)."""
-    blocks = loop_blocks(settings, kind, speed_m_s)
+    blocks = blocks or loop_blocks(settings, kind, speed_m_s)
     dt = 1.0 / settings.loop.rate_hz
     loop = ha.closed_loop(
         plant=plant or default_sim_params().plant,
@@ -306,6 +307,7 @@ def robustness_grid(
     """Poles over J_eq, β'_eq ±30 %, hands (k, c, J_hand) and 0/1 extra delay (β_s is
     nonlinear: the nonlinear step cases cover it)."""
     nominal = default_sim_params().plant
+    blocks = {speed: loop_blocks(settings, kind, speed) for speed in speeds}
     out = []
     for speed, fj, fb, k, c, jh, d in itertools.product(
         speeds, PARAM_FACTORS, PARAM_FACTORS, HAND_STIFFNESS, HAND_DAMPING, HAND_INERTIA, (0, 1)
@@ -317,7 +319,8 @@ def robustness_grid(
         )
         hands = ha.Hands(k, c, jh)
         loop, ideal = linear_loop(
-            settings, kind, speed, plant=plant, hands=hands, delay_samples=d
+            settings, kind, speed, plant=plant, hands=hands, delay_samples=d,
+            blocks=blocks[speed],
         )
         out.append(GridPoint(speed, fj, fb, hands, d, ha.loop_stability(loop, ideal)))
     return out

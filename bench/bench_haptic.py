@@ -1,0 +1,180 @@
+"""Haptic transparency of both controllers (issue 12): step, sines, chirp, robustness, rest.
+
+Run: ``.venv/bin/python bench/bench_haptic.py`` — prints the tables and writes them to
+``bench/results/haptic.md``. Everything runs on the nonlinear rig simulator with the shipped
+constants (config/rig.toml, handlebar.toml, sharp1971.toml, countersteer.toml), the blocks
+designed for the nominal plant exactly as the console designs them (backend/report/haptic.py),
+except the pole grids, which close the whole loop as one linear system
+(core/haptic_analysis.py; tests/test_haptic_analysis.py checks it against the simulation).
+
+* Step: 10 N m rider step at rest, RMS and peak of δ − θ_h (encoder) over the 3 s after it,
+  as the loop runs (the bike driven by the estimator's τ̂) and with the bike driven by the
+  true rider torque (the controller alone). At 8 m/s the virtual bike falls (|φ| > 1 rad, a
+  VIRTUAL_BIKE_FELL fault in the console) before 3 s: the window ends there.
+* Sines 0.2–3 Hz (5 N m) on the nonlinear rig: θ_h/δ; the Bode bandwidth (first frequency
+  leaving ±1 dB / ±10°) from the linear loop, a chirp through the linear loop as a check.
+* Robustness: J_eq, β'_eq, β_s ±30 % (step on the nonlinear rig), one extra sample of
+  measurement delay, the hands as spring–damper–inertia; poles over the full grid.
+* Rest: hands off for 10 s, peak-to-peak of θ_h after the first second.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from backend.report import haptic as H  # noqa: E402
+from backend.settings import load_settings  # noqa: E402
+from core import haptic_analysis as ha  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results" / "haptic.md"
+SPEEDS = (20.0, 8.0)
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def mrad(x: float) -> str:
+    return f"{1e3 * x:.2f}"
+
+
+def verdict(ok: bool) -> str:
+    return "yes" if ok else "**no**"
+
+
+def main() -> int:
+    settings = load_settings()
+    t0 = time.perf_counter()
+    lines = [
+        "# Haptic transparency (issue 12)",
+        "",
+        f"`.venv/bin/python bench/bench_haptic.py` on {platform.machine()}, "
+        f"Python {platform.python_version()}; controller settings: "
+        f"`{settings.controller.model_dump()}`; PID: `{settings.pid.model_dump()}`.",
+        "",
+        "Targets: step RMS ≤ 5 % of δ's swing and peak ≤ 5 mrad; |θ_h/δ| within ±1 dB and "
+        "±10° to 3 Hz; robust cases stable and within 2× the step target; rest < 1 mrad.",
+        "",
+        "## Step, 10 N m",
+        "",
+        "| controller | speed | bike from | window | δ swing [mrad] | RMS δ−θ_h | peak [mrad] "
+        "| meets | τ̂ settling (5 %) | τ̂ overshoot |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for kind, speed, truth in itertools.product(H.KINDS, SPEEDS, (False, True)):
+        r = H.step_case(settings, kind, speed, bike_from_true_torque=truth)
+        ok = r.rms_share <= 0.05 and r.peak_rad <= 0.005
+        lines.append(
+            f"| {kind} | {speed:g} m/s | {'true τ' if truth else 'τ̂'} | {r.window_s:.2f} s | "
+            f"{mrad(r.swing_rad)} | {pct(r.rms_share)} | {mrad(r.peak_rad)} | {verdict(ok)} | "
+            f"{r.estimator_settling_s:.2f} s | {pct(r.estimator_overshoot)} |"
+        )
+    lines += [
+        "",
+        "## Frequency response θ_h/δ (rider-torque sines, 5 N m, nonlinear rig)",
+        "",
+        "| controller | speed | "
+        + " | ".join(f"{f:g} Hz" for f in H.SINE_FREQUENCIES_HZ)
+        + " | bandwidth (linear loop) | chirp max dev. to 3 Hz |",
+        "|---|---|" + "---|" * len(H.SINE_FREQUENCIES_HZ) + "---|---|",
+    ]
+    grid_f = np.linspace(0.05, 10.0, 400)
+    for kind, speed in itertools.product(H.KINDS, SPEEDS):
+        cells = []
+        for f in H.SINE_FREQUENCIES_HZ:
+            z = H.sine_case(settings, kind, speed, f)
+            cells.append(f"{20 * math.log10(abs(z)):+.2f} dB {math.degrees(np.angle(z)):+.1f}°")
+        bw = H.bandwidth_hz(grid_f, H.bode(settings, kind, speed, grid_f))
+        fc, hc = H.chirp_response(settings, kind, speed)
+        m = fc <= 3.0
+        dev_db = float(np.max(np.abs(20 * np.log10(np.abs(hc[m])))))
+        dev_deg = float(np.max(np.abs(np.degrees(np.angle(hc[m])))))
+        lines.append(
+            f"| {kind} | {speed:g} m/s | "
+            + " | ".join(cells)
+            + f" | {'> 10' if math.isinf(bw) else f'{bw:.2f}'} Hz | "
+            f"{dev_db:.2f} dB / {dev_deg:.1f}° |"
+        )
+    lines += [
+        "",
+        "## Robustness: step on the nonlinear rig (20 m/s, τ̂ feeds the bike)",
+        "",
+        "Target: stable and within 2× the step target (RMS ≤ 10 %, peak ≤ 10 mrad).",
+        "",
+        "| controller | case | stable | RMS δ−θ_h | peak [mrad] | within 2× |",
+        "|---|---|---|---|---|---|",
+    ]
+    cases: list[tuple[str, dict]] = []
+    for fj, fb, fs in itertools.product((0.7, 1.3), (0.7, 1.3), (0.7, 1.3)):
+        cases.append(
+            (f"J×{fj:g} β'×{fb:g} β_s×{fs:g}", {"rig": H.perturbed_rig(fj, fb, fs)})
+        )
+    cases.append(("extra delay 1 sample", {"delay_samples": 1}))
+    for k, c, jh in ((500.0, 0.0, 0.0), (500.0, 10.0, 0.05), (100.0, 5.0, 0.025),
+                     (0.0, 10.0, 0.05), (0.0, 0.0, 0.05)):
+        cases.append((f"hands k={k:g} c={c:g} J={jh:g}", {"hands": ha.Hands(k, c, jh)}))
+    for kind in H.KINDS:
+        for name, kw in cases:
+            r = H.step_case(settings, kind, 20.0, **kw)
+            ok = r.stable and r.rms_share <= 0.10 and r.peak_rad <= 0.010
+            lines.append(
+                f"| {kind} | {name} | {verdict(r.stable)} | {pct(r.rms_share)} | "
+                f"{mrad(r.peak_rad)} | {verdict(ok)} |"
+            )
+    lines += [
+        "",
+        "## Robustness: closed-loop poles over the grid (linear loop)",
+        "",
+        "J_eq, β'_eq × {0.7, 1, 1.3}; hands k ∈ {0, 100, 250, 500} N m/rad, c ∈ {0, 5, 10} "
+        "N m s/rad, J_hand ∈ {0, 0.025, 0.05} kg m²; 20 and 8 m/s. *Stable*: no unstable mode "
+        "beyond those of the bike held by the same hands with a perfect bar "
+        "(core.haptic_analysis.loop_stability); radius: largest |z| once those are set aside.",
+        "",
+        "| controller | extra delay | points | unstable | worst radius | worst case |",
+        "|---|---|---|---|---|---|",
+    ]
+    for kind in H.KINDS:
+        grid = H.robustness_grid(settings, kind, SPEEDS)
+        for d in (0, 1):
+            pts = [p for p in grid if p.delay_samples == d]
+            bad = [p for p in pts if not p.stability.stable]
+            worst = max(pts, key=lambda p: p.stability.rig_radius)
+            h = worst.hands
+            lines.append(
+                f"| {kind} | {d} | {len(pts)} | {len(bad)} | {worst.stability.rig_radius:.4f} | "
+                f"{worst.speed_m_s:g} m/s, J×{worst.factor_j:g}, β'×{worst.factor_beta:g}, "
+                f"k={h.stiffness_nm_per_rad:g}, c={h.damping_nm_s_per_rad:g}, "
+                f"J_h={h.inertia_kg_m2:g} |"
+            )
+    lines += [
+        "",
+        "## Rest: hands off, 10 s",
+        "",
+        "| controller | speed | θ_h peak-to-peak [mrad] | (θ_h − δ) p-p [mrad] | < 1 mrad |",
+        "|---|---|---|---|---|",
+    ]
+    for kind, speed in itertools.product(H.KINDS, SPEEDS):
+        theta_pp, err_pp = H.rest_case(settings, kind, speed)
+        lines.append(
+            f"| {kind} | {speed:g} m/s | {mrad(theta_pp)} | {mrad(err_pp)} | "
+            f"{verdict(theta_pp < 0.001)} |"
+        )
+    lines += ["", f"Total {time.perf_counter() - t0:.0f} s."]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(text, encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
