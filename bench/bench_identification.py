@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.cli.simulate import simulate_run_columns
 from backend.runio import RunData
+from backend.simulation_runs import simulate_run_columns
 from core import identification as ide
 from core import signals
 from core.derivatives import design_svf, filter_signal, noise_gains

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from backend.cli import main
-from backend.cli.model import model_report
+from backend.model_report import model_report
 from backend.sharp_config import load_sharp_params
 
 KEYS = {"speed_m_s", "eigenvalues", "yaw_zeros", "yaw_initial_accel_per_nm"}

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from backend.cli.simulate import simulate_run_columns
 from backend.runio import RunData
+from backend.simulation_runs import simulate_run_columns
 from core import identification as ide
 from core import signals
 from core.handlebar import HandlebarParams, discretize

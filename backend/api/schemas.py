@@ -2,18 +2,65 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal, get_type_hints
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+from backend.control.telemetry import TelemetrySample
 
 
 class Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-class ErrorBody(BaseModel):
+class View(BaseModel):
+    """A response whose documented fields are always there; fields added later pass through."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class ErrorBody(View):
+    """The error contract: every 4xx/5xx answer. Some codes add fields (``errors`` for a
+    validation error, ``closed_loop_poles`` for refused gains)."""
+
     code: str = Field(examples=["not_idle"])
     message: str = Field(examples=["arm needs IDLE, the console is in FAULT"])
+
+
+class FieldError(BaseModel):
+    field: str = Field(description="dotted path of the field; empty for the whole body")
+    message: str
+
+
+class ValidationErrorBody(ErrorBody):
+    """422 ``validation_error``: one entry per refused field."""
+
+    errors: list[FieldError] = Field(default_factory=list)
+
+
+_ERROR_WHEN = {
+    400: "malformed request, or a Host this console does not serve",
+    401: "missing or wrong bearer token",
+    403: "cross-site request refused",
+    404: "no such resource",
+    409: "refused in the console's current state",
+    413: "request body over the size limit",
+    415: "state changes need a JSON body",
+    422: "a value out of range or of the wrong type; nothing changed",
+    503: "the control loop did not answer in time",
+}
+
+
+def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for the error statuses a route can answer."""
+    return {
+        s: {"model": ValidationErrorBody if s == 422 else ErrorBody, "description": _ERROR_WHEN[s]}
+        for s in statuses
+    }
+
+
+class Ok(View):
+    ok: bool = True
 
 
 class Pole(BaseModel):
@@ -147,3 +194,180 @@ class SimFaultBody(Body):
         None, ge=1, le=100000, description="frames affected; null: until cleared"
     )
     delay_periods: int = Field(5, ge=1, le=1000)
+
+
+# ---------------------------------------------------------------------- response views
+class Fault(View):
+    code: str = Field(examples=["SENSOR_STALE"])
+    reason: str
+    remedy: str
+    time_s: float
+    mode_before: str
+
+
+class Timing(View):
+    rate_hz: float
+    ticks: int
+    overruns: int
+    missed_cycles: int
+    lateness_p50_s: float
+    lateness_p99_s: float
+    lateness_max_s: float
+    compute_p50_s: float
+    compute_p99_s: float
+    compute_max_s: float
+    window_ticks: int
+
+
+class ObserverConfigView(View):
+    kind: str
+    settling_time_s: float
+    overshoot: float
+    explicit_poles: list[Pole] | None
+
+
+class PidGains(View):
+    kp: float
+    ki: float
+    kd: float
+    derivative_filter_s: float
+    output_limit_v: float
+
+
+class Provenance(View):
+    source: str = Field(examples=["table1"])
+    run_id: str | None
+    method: str | None
+    applied_at: str
+
+
+class Parameters(View):
+    """The applied handlebar parameters (paper Table 1 or an identification) and rig constants."""
+
+    inertia_kg_m2: float
+    viscous_nm_s_per_rad: float
+    coulomb_nm: float
+    provenance: Provenance
+    beta_eq_nm_s_per_rad: float
+    rig: dict[str, float]
+
+
+class IdentificationProgress(View):
+    run_id: str
+    progress: float | None
+
+
+class Recording(View):
+    recording_id: str
+    started_at: str
+    active: bool
+    rows: int
+    first_seq: int | None
+    last_seq: int | None
+    gaps: int
+    reason: str
+
+
+class Status(View):
+    mode: Literal["IDLE", "RUN", "IDENTIFY", "FAULT", "ESTOP"]
+    fault: Fault | None
+    fault_history: list[Fault]
+    speed_m_s: float
+    rig_kind: str
+    rate_hz: float
+    time_s: float
+    seq: int
+    timing: Timing
+    observer: ObserverConfigView
+    gains: PidGains
+    parameters: Parameters
+    identification: IdentificationProgress | None
+    recording: Recording | None
+    drive_state: str | None
+    viser_url: str | None
+    viser_port: int | None
+    version: str
+
+
+def _sample_field(annotation: Any) -> Any:
+    # JSON has no NaN: a non-finite float is sent as null
+    return ((annotation | None) if annotation is float else annotation, ...)
+
+
+TelemetrySampleView: type[BaseModel] = create_model(
+    "TelemetrySample",
+    __base__=View,
+    __doc__="One control tick (field names are public: scripts read them by name).",
+    **{
+        name: _sample_field(annotation)
+        for name, annotation in get_type_hints(TelemetrySample).items()
+    },
+)
+
+
+class Telemetry(View):
+    samples: list[TelemetrySampleView]  # type: ignore[valid-type]
+    gap: int = Field(description="samples asked for that the ring no longer holds")
+    head_seq: int
+    oldest_seq: int
+
+
+class Speed(View):
+    speed_m_s: float
+
+
+class SimFaultInjected(View):
+    ok: bool = True
+    injected: SimFaultBody
+
+
+class IdentificationSummary(View):
+    run_id: str
+    state: str
+    progress: float | None
+
+
+class IdentificationList(View):
+    runs: list[IdentificationSummary]
+
+
+class IdentificationRun(View):
+    run_id: str
+    state: Literal["running", "analyzing", "done", "aborted", "failed"]
+    progress: float | None
+    started_at: str
+    duration_s: float
+    request: dict[str, Any]
+    error: str | None
+    result: dict[str, Any] | None
+    recording_id: str | None
+    applied: bool
+
+
+class Applied(View):
+    ok: bool = True
+    parameters: Parameters
+
+
+class ModelEigenvalue(View):
+    real: float
+    imag: float
+    mode: str
+
+
+class ModelZero(View):
+    real: float
+    imag: float
+
+
+class ModelReport(View):
+    """Named eigenvalues [1/s], torque→yaw zeros [1/s] and ψ̈(0⁺)/τ [rad/s²/(N m)]."""
+
+    speed_m_s: float
+    eigenvalues: list[ModelEigenvalue]
+    yaw_zeros: list[ModelZero]
+    yaw_initial_accel_per_nm: float
+
+
+class RecordingList(View):
+    recordings: list[Recording]

@@ -7,7 +7,7 @@ With ``--json`` the output is exactly one JSON object with fixed keys (scripts d
      "yaw_zeros": [{"real": .., "imag": ..}, ...],
      "yaw_initial_accel_per_nm": ..}
 
-:func:`model_report` builds that dict, for the REST API as well.
+:func:`backend.model_report.model_report` builds that dict, for the REST API as well.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from pathlib import Path
 
 from backend.cli import UsageError
 from backend.inputerror import InputError
+from backend.model_report import model_report
 from backend.sharp_config import load_sharp_params
 from core.sharp import MAX_SPEED_M_S, MIN_SPEED_M_S, SharpParams
 from core.sharp_analysis import (
@@ -63,20 +64,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="TOML",
         help="machine parameters (default: config/sharp1971.toml)",
     )
-
-
-def model_report(p: SharpParams, speed_m_s: float) -> dict:
-    """The ``--json`` dict: named eigenvalues [1/s], yaw zeros [1/s], ``ψ̈(0⁺)/τ`` [rad/s²/N m]."""
-    if not (math.isfinite(speed_m_s) and speed_m_s > 0.0):
-        raise ValueError(f"speed must be a positive finite number of m/s, got {speed_m_s!r}")
-    return {
-        "speed_m_s": float(speed_m_s),
-        "eigenvalues": [
-            {"real": m.real, "imag": m.imag, "mode": m.name} for m in named_modes(p, speed_m_s)
-        ],
-        "yaw_zeros": [{"real": z.real, "imag": z.imag} for z in yaw_zeros(p, speed_m_s)],
-        "yaw_initial_accel_per_nm": yaw_initial_accel_per_nm(p),
-    }
 
 
 def _stability_text(p: SharpParams) -> list[str]:

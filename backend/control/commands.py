@@ -11,13 +11,11 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
+from backend.errors import CountersteerError
 
-class CommandRefusedError(Exception):
-    """The loop refused a command; ``code`` is machine-readable, ``str()`` is the sentence."""
 
-    def __init__(self, code: str, message: str) -> None:
-        super().__init__(message)
-        self.code = code
+class CommandRefusedError(CountersteerError):
+    """The loop refused a command (409); ``code`` is machine-readable, ``str()`` the sentence."""
 
 
 @dataclass

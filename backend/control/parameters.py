@@ -15,6 +15,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from backend.errors import CountersteerError
 from backend.rigfile import RigConstants, load_handlebar_toml
 from core.handlebar import HandlebarParams
 
@@ -74,8 +75,11 @@ def table1() -> ParameterSet:
     )
 
 
-class ParameterStoreError(Exception):
-    pass
+class ParameterStoreError(CountersteerError):
+    """The saved parameter set cannot be read or written (the file named in the message)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("parameter_store_error", message, 500)
 
 
 class ParameterStore:

@@ -32,7 +32,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from backend.cli.simulate import simulate_run_columns
 from backend.control.blocks import (
     ControlDesign,
     estimators_initial,
@@ -42,6 +41,7 @@ from backend.control.identification_analysis import motor_constants
 from backend.rigfile import HandlebarConfig, RigConstants
 from backend.runio import RunData
 from backend.settings import Settings
+from backend.simulation_runs import simulate_run_columns
 from core import friction as fr
 from core import identification as ident
 from core import observer as ob

@@ -1,0 +1,25 @@
+"""One router per resource; ``create_app`` includes them all."""
+
+from backend.api.routes import (
+    commands,
+    control,
+    identification,
+    parameters,
+    recordings,
+    sim,
+    system,
+    telemetry,
+)
+
+ROUTERS = (
+    system.router,
+    telemetry.router,
+    commands.router,
+    control.router,
+    sim.router,
+    identification.router,
+    parameters.router,
+    recordings.router,
+)
+
+__all__ = ["ROUTERS"]

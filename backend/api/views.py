@@ -1,0 +1,113 @@
+"""The JSON views of the console's state, shared by the routes and the live stream."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from backend import __version__
+from backend.console import Console
+
+
+def poles_list(values: list[complex]) -> list[dict[str, float]]:
+    return [{"real": p.real, "imag": p.imag, "abs": abs(p)} for p in values]
+
+
+def gains_dict(console: Console) -> dict[str, Any]:
+    g = console.gains
+    poles = console.check_gains(g)
+    return {**g.__dict__, "closed_loop_poles": poles_list(poles)}
+
+
+def observer_dict(console: Console) -> dict[str, Any]:
+    c = console.observer_config
+    return {
+        "kind": c.kind,
+        "settling_time_s": c.settling_time_s,
+        "overshoot": c.overshoot,
+        "poles": poles_list(console.observer_poles()),
+    }
+
+
+def status_dict(console: Console, request_host: str | None = None) -> dict[str, Any]:
+    st = console.runtime.status
+    rt = console.runtime
+    active = console.recorder.active
+    host = console.settings.server.host
+    if host in ("0.0.0.0", "::", "") and request_host:
+        host = request_host  # bound to all interfaces: point the browser where it came from
+    viser = f"http://{host}:{console.viser_port}" if console.viser_port is not None else None
+    return {
+        "mode": st.mode.value,
+        "fault": st.fault.as_dict() if st.fault else None,
+        "fault_history": [f.as_dict() for f in list(rt.fault_history)[-20:]],
+        "speed_m_s": st.speed_m_s,
+        "rig_kind": st.rig_kind,
+        "rate_hz": st.rate_hz,
+        "time_s": st.time_s,
+        "seq": st.seq,
+        "timing": rt.timing_figures().as_dict(),
+        "observer": console.observer_config.as_dict(),
+        "gains": console.gains.__dict__,
+        "parameters": console.parameters.as_dict(console.rig_constants),
+        "identification": (
+            {"run_id": st.identification_run_id, "progress": st.identification_progress}
+            if st.identification_run_id
+            else None
+        ),
+        "recording": active.as_dict() if active else None,
+        "drive_state": st.drive_state,
+        "viser_url": viser,
+        "viser_port": console.viser_port,
+        "version": __version__,
+    }
+
+
+def metrics_text(console: Console, stream_clients: int) -> str:
+    rt = console.runtime
+    f = rt.timing_figures()
+    st = rt.status
+    lines = [
+        "# HELP countersteer_loop_ticks_total Control ticks executed.",
+        "# TYPE countersteer_loop_ticks_total counter",
+        f"countersteer_loop_ticks_total {f.ticks}",
+        "# HELP countersteer_loop_overruns_total Ticks that ended after the next deadline.",
+        "# TYPE countersteer_loop_overruns_total counter",
+        f"countersteer_loop_overruns_total {f.overruns}",
+        "# HELP countersteer_loop_missed_cycles_total Deadlines skipped after overruns.",
+        "# TYPE countersteer_loop_missed_cycles_total counter",
+        f"countersteer_loop_missed_cycles_total {f.missed_cycles}",
+        "# HELP countersteer_loop_lateness_seconds Tick wake-up lateness over the recent window.",
+        "# TYPE countersteer_loop_lateness_seconds gauge",
+        f'countersteer_loop_lateness_seconds{{quantile="0.5"}} {f.lateness_p50_s:.9f}',
+        f'countersteer_loop_lateness_seconds{{quantile="0.99"}} {f.lateness_p99_s:.9f}',
+        f'countersteer_loop_lateness_seconds{{quantile="1"}} {f.lateness_max_s:.9f}',
+        "# HELP countersteer_loop_compute_seconds Tick compute time over the recent window.",
+        "# TYPE countersteer_loop_compute_seconds gauge",
+        f'countersteer_loop_compute_seconds{{quantile="0.5"}} {f.compute_p50_s:.9f}',
+        f'countersteer_loop_compute_seconds{{quantile="0.99"}} {f.compute_p99_s:.9f}',
+        f'countersteer_loop_compute_seconds{{quantile="1"}} {f.compute_max_s:.9f}',
+        "# HELP countersteer_mode Current mode (1 for the active one).",
+        "# TYPE countersteer_mode gauge",
+    ]
+    for m in ("IDLE", "RUN", "IDENTIFY", "FAULT", "ESTOP"):
+        lines.append(f'countersteer_mode{{mode="{m}"}} {1 if st.mode.value == m else 0}')
+    lines += [
+        "# HELP countersteer_faults_total Faults detected, by code.",
+        "# TYPE countersteer_faults_total counter",
+    ]
+    for code, count in sorted(rt.fault_counts.items()):
+        lines.append(f'countersteer_faults_total{{code="{code}"}} {count}')
+    lines += [
+        "# HELP countersteer_stream_clients WebSocket stream clients connected.",
+        "# TYPE countersteer_stream_clients gauge",
+        f"countersteer_stream_clients {stream_clients}",
+    ]
+    latest = rt.ring.latest()
+    if latest is not None and math.isfinite(latest.rider_torque_nm):
+        lines += [
+            "# HELP countersteer_rider_torque_nm Latest rider torque estimate.",
+            "# TYPE countersteer_rider_torque_nm gauge",
+            f"countersteer_rider_torque_nm {latest.rider_torque_nm:.6f}",
+        ]
+    return "\n".join(lines) + "\n"
