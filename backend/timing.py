@@ -83,6 +83,9 @@ class PeriodicThread:
     Sleeps to each deadline (no busy-wait: it would starve the web threads of the GIL). When a
     tick ends after the next deadline the missed deadlines are skipped, not run in a burst, and
     counted in ``timing`` (overruns, missed cycles), as ros2_control's manager does.
+
+    ``clock_ns`` and ``sleep_s`` are injectable so that a test owns time: with a fake clock that
+    only ``sleep_s`` advances, the deadlines and the tick count are exact.
     """
 
     def __init__(
@@ -93,6 +96,7 @@ class PeriodicThread:
         timing: TimingWindow,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
         realtime_priority: int = 0,
+        sleep_s: Callable[[float], None] = time.sleep,
     ) -> None:
         self.period_ns = round(1e9 / rate_hz)
         self.realtime_priority = realtime_priority
@@ -100,6 +104,7 @@ class PeriodicThread:
         self._tick = tick
         self._timing = timing
         self._clock_ns = clock_ns
+        self._sleep_s = sleep_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
@@ -133,7 +138,7 @@ class PeriodicThread:
         while not self._stop.is_set():
             remaining = deadline - self._clock_ns()
             if remaining > 0:
-                time.sleep(remaining / 1e9)
+                self._sleep_s(remaining / 1e9)
             wake = self._clock_ns()
             lateness = max(0, wake - deadline)
             self._tick(deadline, lateness)

@@ -16,6 +16,10 @@ from backend.rig.simulated import SimulatedRig
 from core.rider import RiderProfile
 
 PARAMS = default_sim_params()
+# The recording runs on simulated (lockstep) time but python-can stamps the log with the wall
+# clock, so its gaps are whatever the machine's load made them. The replay compares the frame
+# checks (checksum, counter, value), not the timing: staleness is left out of it.
+FRAME_CHECKS_ONLY = CanRigConfig(measurement_timeout_s=None, status_timeout_s=None)
 
 
 def record(path: Path) -> tuple[list, list, list]:
@@ -60,9 +64,9 @@ def test_replay_gives_the_same_decoded_samples(tmp_path: Path, suffix: str) -> N
     path = tmp_path / f"session{suffix}"
     live, live_faults, commands = record(path)
     assert len(live) > 100
-    replayed = replay_log(path)
+    replayed = replay_log(path, FRAME_CHECKS_ONLY)
     assert [key(m) for m in replayed] == [key(m) for m in live]
-    detailed = replay_log_detailed(path)
+    detailed = replay_log_detailed(path, FRAME_CHECKS_ONLY)
     # The same checks flag the same frames (times differ: log wall clock vs simulation clock).
     assert [f.code for f in detailed.faults] == [f.code for f in live_faults]
     assert {f.code for f in live_faults} == {
@@ -119,3 +123,14 @@ def test_logging_happens_off_the_calling_thread_and_a_failing_writer_is_containe
 def test_replay_errors_are_clear(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="no such CAN log"):
         replay_log(tmp_path / "missing.log")
+
+
+def test_the_simulated_channel_name_fits_a_blf_channel_number(tmp_path: Path) -> None:
+    # BLF stores a channel as a 16-bit number taken from the name's trailing digits; a random
+    # hex tail ending in many digits overflowed it and lost the recording now and then.
+    names = []
+    for _ in range(50):
+        rig = SimulatedRig(PARAMS, lockstep=True)
+        names.append(rig.channel)
+        rig.close()
+    assert all((can.util.channel2int(n) or 0) < 0xFFFF for n in names), names

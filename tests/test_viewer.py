@@ -257,13 +257,13 @@ def test_serves_the_page_and_publishes_only_new_samples(viewer) -> None:
     # No sample yet: every wake-up is skipped.
     assert wait_until(lambda: v.stats().frames_skipped >= 3)
     assert v.stats().frames_published == 0
-    # A new seq every few ms: frames advance.
+    # A new seq, waited for until drawn: each one is published once, whatever the load.
     for seq in range(1, 40):
         source.sample = make_sample(seq, roll_rad=0.01 * seq, rider_torque_nm=3.0)
-        time.sleep(0.01)
-    assert wait_until(lambda: v.stats().last_seq == 39)
+        assert wait_until(lambda seq=seq: v.stats().last_seq == seq)
     published = v.stats().frames_published
     assert published >= 5
+    assert published == 39
     # Same seq again: nothing more is published, the skip counter moves instead.
     skipped = v.stats().frames_skipped
     assert wait_until(lambda: v.stats().frames_skipped >= skipped + 5)
@@ -349,6 +349,33 @@ def test_readout_names_the_angles_in_degrees() -> None:
     assert "θ_h +3.0°" in text and "δ -2.0°" in text and "+1.25 N m" in text
 
 
+class SteppedTime:
+    """Time owned by the test: the clock moves only when the publisher sleeps.
+
+    The first sleep waits for :attr:`go` (so hooks are installed before any frame); a sleep that
+    would pass ``until_s`` sets :attr:`done` and parks until :attr:`release`.
+    """
+
+    def __init__(self, until_s: float) -> None:
+        self.now_ns = 0
+        self.until_ns = round(until_s * 1e9)
+        self.go = threading.Event()
+        self.done = threading.Event()
+        self.release = threading.Event()
+
+    def clock_ns(self) -> int:
+        return self.now_ns
+
+    def sleep(self, seconds: float) -> None:
+        assert self.go.wait(10.0)
+        target = self.now_ns + round(seconds * 1e9)
+        if target > self.until_ns:
+            self.done.set()
+            self.release.wait(10.0)
+            return
+        self.now_ns = target
+
+
 def test_publishes_at_most_the_rate_and_each_frame_in_one_atomic_block() -> None:
     seq = {"n": 0}
 
@@ -356,7 +383,8 @@ def test_publishes_at_most_the_rate_and_each_frame_in_one_atomic_block() -> None
         seq["n"] += 1
         return make_sample(seq["n"])
 
-    v = BikeViewer(fresh, rate_hz=30.0)
+    clock = SteppedTime(until_s=1.0)
+    v = BikeViewer(fresh, rate_hz=30.0, clock_ns=clock.clock_ns, sleep_s=clock.sleep)
     v.start("127.0.0.1", free_port())
     try:
         server = v._server
@@ -369,16 +397,19 @@ def test_publishes_at_most_the_rate_and_each_frame_in_one_atomic_block() -> None
             return real_atomic()
 
         server.atomic = counting_atomic  # type: ignore[method-assign]
-        start = v.stats().frames_published
-        t0 = time.monotonic()
-        time.sleep(1.0)
+        start = v.stats().frames_published  # the publisher waits for `go`: nothing yet
+        clock.go.set()
+        assert clock.done.wait(10.0)
         frames = v.stats().frames_published - start
-        elapsed = time.monotonic() - t0
+        elapsed = clock.now_ns / 1e9
+        block_count = blocks["n"]
     finally:
+        clock.release.set()
         v.stop()
-    # Absolute deadlines at 30 Hz: never more than one frame per period (+1 at the edges);
-    # fewer only when the machine is loaded, so the lower bound is loose.
+    # Absolute deadlines at 30 Hz: never more than one frame per period (+1 at the edges).
     assert frames <= 30.0 * elapsed + 1
     assert frames >= 10
-    assert blocks["n"] >= frames  # one server.atomic() per published frame
-    assert blocks["n"] <= frames + 1
+    assert start == 0 and frames == 30  # deadlines k/30 s for k = 1..30 within the second
+    assert block_count >= frames  # one server.atomic() per published frame
+    assert block_count <= frames + 1
+    assert block_count == frames

@@ -70,7 +70,9 @@ class SimulatedRig(Rig):
     ) -> None:
         self.params = params or default_sim_params()
         self.lockstep = lockstep
-        self.channel = f"countersteer-sim-{next(_instances)}-{uuid.uuid4().hex[:8]}"
+        # Ends in letters: python-can's BLF writer reads a name's trailing digits as its 16-bit
+        # channel number, and a random hex tail like "…-30751873" overflowed it (log lost).
+        self.channel = f"countersteer-sim-{next(_instances)}-{uuid.uuid4().hex[:8]}-virtual"
         if rig_config is None:
             rig_config = CanRigConfig(
                 current_limit_a=1.5 * self.params.current_limit_a,

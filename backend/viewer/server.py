@@ -1,10 +1,10 @@
 """The viser 3D view: Sharp's motorcycle, the handlebar at θ_h, a ghost at δ, the rider torque.
 
 viser runs its own HTTP+websocket server on its own port (it cannot be mounted in FastAPI); the
-dashboard embeds it in an iframe. One publisher thread reads the newest telemetry snapshot at
-about 30 Hz and applies a frame's updates inside ``server.atomic()``. It is the only thread that
-touches the scene after start-up, and it never runs on the control thread: each handle
-assignment takes a lock and allocates, which the control tick must not pay for.
+dashboard embeds it in an iframe. One publisher thread (a ``PeriodicThread``) reads the newest
+telemetry snapshot at about 30 Hz and applies a frame's updates inside ``server.atomic()``. It is
+the only thread that touches the scene after start-up, and it never runs on the control thread:
+each handle assignment takes a lock and allocates, which the control tick must not pay for.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import viser
 
 from backend.control.telemetry import TelemetrySample
 from backend.sharp_config import load_sharp_params
+from backend.timing import PeriodicThread, TimingWindow
 from backend.viewer.geometry import BAR_HALF_WIDTH_M, BikeGeometry, BikePose, bike_pose
 from core.sharp import SharpParams
 
@@ -65,7 +66,8 @@ class BikeViewer:
         *,
         sharp_params: SharpParams | None = None,
         rate_hz: float = PUBLISH_RATE_HZ,
-        clock: Callable[[], float] = time.monotonic,
+        clock_ns: Callable[[], int] = time.perf_counter_ns,
+        sleep_s: Callable[[float], None] = time.sleep,
     ) -> None:
         if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= 120.0):
             raise ValueError(f"rate_hz must lie in (0, 120], got {rate_hz!r}")
@@ -77,16 +79,18 @@ class BikeViewer:
                 sharp_params if sharp_params is not None else load_sharp_params()
             )
         self._geometry = geometry
-        self._period_s = 1.0 / rate_hz
-        self._clock = clock
+        self._rate_hz = rate_hz
+        self._clock_ns = clock_ns
+        self._sleep_s = sleep_s
         self._server: viser.ViserServer | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._thread: PeriodicThread | None = None
         self._lock = threading.Lock()  # guards the counters below
         self._published = 0
         self._skipped = 0
         self._last_seq: int | None = None
         self._errors = 0
+        self._last_new_ns: int | None = None  # when the last new sample was drawn
+        self._stale_shown = False
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -107,18 +111,23 @@ class BikeViewer:
             server.stop()
             raise
         self._server = server
-        self._stop.clear()
-        self._thread = threading.Thread(
-            target=self._publish_loop, name="viser-publisher", daemon=True
+        self._last_new_ns = self._clock_ns()
+        self._stale_shown = False
+        self._thread = PeriodicThread(
+            "viser-publisher",
+            self._rate_hz,
+            lambda _deadline_ns, _lateness_ns: self.publish_once(),
+            TimingWindow(self._rate_hz, window=600),
+            clock_ns=self._clock_ns,
+            sleep_s=self._sleep_s,
         )
         self._thread.start()
         return server.get_port()
 
     def stop(self) -> None:
         """Stop the publisher, then viser. Safe to call twice."""
-        self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
+            self._thread.stop(timeout_s=2.0)
             self._thread = None
         if self._server is not None:
             self._server.stop()
@@ -138,7 +147,7 @@ class BikeViewer:
                 frames_published=self._published,
                 frames_skipped=self._skipped,
                 last_seq=self._last_seq,
-                publisher_alive=self._thread is not None and self._thread.is_alive(),
+                publisher_alive=self._thread is not None and self._thread.alive,
             )
 
     # -- scene -------------------------------------------------------------------------------
@@ -260,39 +269,35 @@ class BikeViewer:
 
     # -- publisher ---------------------------------------------------------------------------
 
-    def _publish_loop(self) -> None:
-        last_new = self._clock()
-        stale_shown = False
-        next_t = self._clock()
-        while not self._stop.is_set():
-            next_t += self._period_s
-            try:
-                sample = self._latest()
-            except Exception:  # a broken source must not kill the view: count, log once, go on
-                sample = None
-                self._errors += 1
-                if self._errors == 1:
-                    log.exception("telemetry source failed; the 3D view keeps the last frame")
-            now = self._clock()
-            if sample is None or sample.seq == self._last_seq:
-                with self._lock:
-                    self._skipped += 1
-                if not stale_shown and now - last_new > STALE_AFTER_S:
-                    self._label.text = "STALE: no new telemetry"
-                    stale_shown = True
-            else:
-                self._apply(self._pose_of(sample), readout_text(sample))
-                last_new = now
-                stale_shown = False
-                with self._lock:
-                    self._published += 1
-                    self._last_seq = sample.seq
-            # Sleep to the next absolute deadline; after a long stall start afresh (no burst).
-            delay = next_t - self._clock()
-            if delay < 0.0:
-                next_t = self._clock()
-                delay = 0.0
-            self._stop.wait(delay)
+    def publish_once(self) -> bool:
+        """One wake-up of the publisher: draw the newest sample if it is new; True if drawn.
+
+        The publisher thread calls this at absolute deadlines (``PeriodicThread``); a stall
+        skips deadlines instead of bursting. Only one thread may call it at a time.
+        """
+        try:
+            sample = self._latest()
+        except Exception:  # a broken source must not kill the view: count, log once, go on
+            sample = None
+            self._errors += 1
+            if self._errors == 1:
+                log.exception("telemetry source failed; the 3D view keeps the last frame")
+        now_ns = self._clock_ns()
+        if sample is None or sample.seq == self._last_seq:
+            with self._lock:
+                self._skipped += 1
+            last_new = self._last_new_ns if self._last_new_ns is not None else now_ns
+            if not self._stale_shown and (now_ns - last_new) / 1e9 > STALE_AFTER_S:
+                self._label.text = "STALE: no new telemetry"
+                self._stale_shown = True
+            return False
+        self._apply(self._pose_of(sample), readout_text(sample))
+        self._last_new_ns = now_ns
+        self._stale_shown = False
+        with self._lock:
+            self._published += 1
+            self._last_seq = sample.seq
+        return True
 
     def _pose_of(self, s: TelemetrySample) -> BikePose:
         return bike_pose(
