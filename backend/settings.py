@@ -119,6 +119,15 @@ class ServerSettings(_Section):
     viser_port: int = Field(8080, ge=0, le=65535)
     token: str | None = None
     cors_origins: list[str] = []
+    # -- safety of the web side (docs: README "Safety")
+    allowed_hosts: list[str] = []  # Host names served besides the bound host and loopback
+    estop_port: int = Field(0, ge=0, le=65535)  # dedicated e-stop listener; 0: any free port
+    max_body_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024)
+    max_connections: int = Field(1024, ge=8)  # lowered to fit RLIMIT_NOFILE at start
+    max_stream_clients: int = Field(64, ge=1)
+    header_timeout_s: float = Field(5.0, gt=0.0, le=300.0)  # request line + headers
+    body_timeout_s: float = Field(5.0, gt=0.0, le=300.0)  # the whole body
+    shutdown_timeout_s: float = Field(1.0, ge=0.0, le=2.0)  # graceful HTTP close (exit ≤ 3 s)
 
 
 class PathSettings(_Section):

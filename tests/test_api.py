@@ -37,7 +37,7 @@ def client(tmp_path_factory):
     )
     console = Console(settings, with_viewer=False)
     app = create_app(console)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         c.headers["Authorization"] = f"Bearer {TOKEN}"
         wait_for(lambda: c.get("/api/status").json()["seq"] > 10)
         yield c
@@ -92,7 +92,7 @@ def test_telemetry_since_and_gap(client):
 
 
 def test_stream_sequence_continuity(client):
-    with client.websocket_connect("/api/stream?decimation=1") as ws:
+    with client.websocket_connect("ws://127.0.0.1/api/stream?decimation=1") as ws:
         got: list[int] = []
         while len(got) < 60:
             msg = ws.receive_json()
@@ -103,7 +103,7 @@ def test_stream_sequence_continuity(client):
 
 
 def test_stream_decimation(client):
-    with client.websocket_connect("/api/stream?decimation=5") as ws:
+    with client.websocket_connect("ws://127.0.0.1/api/stream?decimation=5") as ws:
         seqs: list[int] = []
         while len(seqs) < 10:
             msg = ws.receive_json()

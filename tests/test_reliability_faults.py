@@ -94,7 +94,9 @@ class Rig:
         )
         self.console = Console(settings, lockstep=True, with_viewer=False)
         self.console.start()
-        self.client = TestClient(create_app(self.console, manage_lifecycle=False)).__enter__()
+        self.client = TestClient(
+            create_app(self.console, manage_lifecycle=False), base_url="http://127.0.0.1"
+        ).__enter__()
         self.tick(20)
 
     def tick(self, n: int = 1) -> Any:

@@ -411,8 +411,9 @@ class _StuckError(Exception):
 class World:
     """A lockstep console with its app, brought to one mode and kept quiet there."""
 
-    def __init__(self, data_dir: Path, mode: str) -> None:
+    def __init__(self, data_dir: Path, mode: str, allowed_hosts: tuple[str, ...] = ()) -> None:
         self.mode = mode
+        self.allowed_hosts = list(allowed_hosts)
         self.root = data_dir
         self.generation = 0
         self.rebuilds = 0
@@ -426,12 +427,17 @@ class World:
             self.close()
         self.generation += 1
         data = self.root / f"g{self.generation}"
-        settings = load_settings(paths={"data_dir": data}, server={"token": TOKEN})
+        settings = load_settings(
+            paths={"data_dir": data},
+            server={"token": TOKEN, "allowed_hosts": self.allowed_hosts},
+        )
         self.console = Console(settings, lockstep=True, with_viewer=False)
         self.console.start()
         self.app = create_app(self.console, manage_lifecycle=False)
         # entered once: one event-loop thread for all requests, not one per request
-        self.client = TestClient(self.app, raise_server_exceptions=True).__enter__()
+        self.client = TestClient(
+            self.app, base_url="http://127.0.0.1", raise_server_exceptions=True
+        ).__enter__()
         self.client.headers["Authorization"] = f"Bearer {TOKEN}"
         self.ticks_in_mode = 0
         self.cached: dict[str, Any] | None = None  # the state after the last quiet request
@@ -791,7 +797,10 @@ if schemathesis is not None:
         if _ST_WORLD is None:
             import tempfile
 
-            _ST_WORLD = World(Path(tempfile.mkdtemp(prefix="st-fuzz-")), "IDLE")
+            # schemathesis calls an ASGI app as Host "testserver": a configured name here
+            _ST_WORLD = World(
+                Path(tempfile.mkdtemp(prefix="st-fuzz-")), "IDLE", allowed_hosts=("testserver",)
+            )
         return _ST_WORLD
 
     _st_schema = schemathesis.openapi.from_asgi("/openapi.json", _st_world().app)

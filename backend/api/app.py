@@ -14,14 +14,18 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from backend import __version__
+from backend.api import schemas as sc
+from backend.api.guard import RequestGuard
 from backend.api.routes import ROUTERS
-from backend.api.views import poles_list
+from backend.api.stream_hub import StreamHub
+from backend.api.views import poles_list, status_dict
 from backend.console import Console
 from backend.control.recorder import RecordingError
 from backend.errors import CountersteerError
@@ -29,6 +33,10 @@ from backend.paths import REPO_ROOT
 
 FRONTEND_DIR = REPO_ROOT / "frontend"
 UPLOT_DIR = FRONTEND_DIR / "node_modules" / "uplot" / "dist"
+SWAGGER_DIR = FRONTEND_DIR / "node_modules" / "swagger-ui-dist"
+# what the request guard may answer before a route runs (documented on every operation)
+_GUARD_STATUSES = (400,)
+_GUARD_STATE_CHANGE_STATUSES = (400, 401, 403, 408, 413, 415)
 _FRAMEWORK_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed"}
 
 
@@ -91,6 +99,24 @@ def _validation_errors_in_the_contract(schema: dict[str, Any]) -> None:
         schema["components"]["schemas"].pop(name, None)
 
 
+def _guard_responses(schema: dict[str, Any]) -> None:
+    """The guard's refusals (backend/api/guard.py) on every operation they can reach."""
+    ref = {"$ref": "#/components/schemas/ErrorBody"}
+    for path, item in schema["paths"].items():
+        for method, op in item.items():
+            if path == "/api/estop":
+                continue  # taken before any check
+            statuses = _GUARD_STATUSES if method == "get" else _GUARD_STATE_CHANGE_STATUSES
+            for status in statuses:
+                op["responses"].setdefault(
+                    str(status),
+                    {
+                        "description": sc.ERROR_WHEN[status],
+                        "content": {"application/json": {"schema": ref}},
+                    },
+                )
+
+
 def _openapi(app: FastAPI, console: Console) -> dict[str, Any]:
     """FastAPI's schema, with the configured speed range on PUT /api/speed (the console
     refuses anything outside it: the schema says so instead of a generic ``> 0``)."""
@@ -99,6 +125,7 @@ def _openapi(app: FastAPI, console: Console) -> dict[str, Any]:
             title=app.title, version=app.version, summary=app.summary, routes=app.routes
         )
         _validation_errors_in_the_contract(schema)
+        _guard_responses(schema)
         speed = schema["components"]["schemas"]["SpeedBody"]["properties"]["speed_m_s"]
         speed.pop("exclusiveMinimum", None)
         speed["minimum"] = console.settings.bike.min_speed_m_s
@@ -119,6 +146,9 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
             yield
         finally:
             if manage_lifecycle:
+                console.estop()  # the motor stops first, whatever else shutdown waits for
+            await app.state.stream_hub.close()
+            if manage_lifecycle:
                 console.stop()
 
     app = FastAPI(
@@ -126,9 +156,16 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
         version=__version__,
         summary="Force-feedback handlebar of a motorcycle riding simulator",
         lifespan=lifespan,
+        docs_url=None,  # served below from the local swagger-ui-dist, never from a CDN
+        redoc_url=None,
     )
     app.state.console = console
-    app.state.stream_clients = 0
+    app.state.estop_port = None  # set by `countersteer serve` once its listener runs
+    app.state.stream_hub = StreamHub(
+        console.runtime.ring,
+        lambda host: status_dict(console, host, app.state.estop_port),
+        max_clients=console.settings.server.max_stream_clients,
+    )
     if console.settings.server.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -136,6 +173,9 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
             allow_methods=["*"],
             allow_headers=["*"],
         )
+    # outermost: the guard decides from the headers, before any body is read
+    app.state.guard_refusals = {}  # by code, counted by the guard (for /metrics)
+    app.add_middleware(RequestGuard, console=console, refused=app.state.guard_refusals)
     app.add_exception_handler(CountersteerError, _refusal)
     app.add_exception_handler(RecordingError, _refusal)
     app.add_exception_handler(StarletteHTTPException, _http_error)
@@ -144,7 +184,21 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
         app.include_router(router)
     app.openapi = lambda: _openapi(app, console)  # type: ignore[method-assign]
 
-    # the dashboard
+    # the dashboard and the API page
+    if (SWAGGER_DIR / "swagger-ui-bundle.js").is_file():
+        app.mount("/vendor/swagger-ui", StaticFiles(directory=SWAGGER_DIR), name="swagger-ui")
+
+        @app.get("/docs", include_in_schema=False)
+        def docs() -> HTMLResponse:
+            return get_swagger_ui_html(
+                openapi_url="/openapi.json",
+                title="Countersteer API",
+                swagger_js_url="/vendor/swagger-ui/swagger-ui-bundle.js",
+                swagger_css_url="/vendor/swagger-ui/swagger-ui.css",
+                swagger_favicon_url="/vendor/swagger-ui/favicon-32x32.png",
+                swagger_ui_parameters={"validatorUrl": None},  # no call to validator.swagger.io
+            )
+
     if UPLOT_DIR.is_dir():
         app.mount("/vendor/uplot", StaticFiles(directory=UPLOT_DIR), name="uplot")
     if (FRONTEND_DIR / "index.html").is_file():

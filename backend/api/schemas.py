@@ -38,10 +38,11 @@ class ValidationErrorBody(ErrorBody):
     errors: list[FieldError] = Field(default_factory=list)
 
 
-_ERROR_WHEN = {
+ERROR_WHEN = {
     400: "malformed request, or a Host this console does not serve",
     401: "missing or wrong bearer token",
     403: "cross-site request refused",
+    408: "the body did not arrive in time",
     404: "no such resource",
     409: "refused in the console's current state",
     413: "request body over the size limit",
@@ -54,7 +55,7 @@ _ERROR_WHEN = {
 def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` for the error statuses a route can answer."""
     return {
-        s: {"model": ValidationErrorBody if s == 422 else ErrorBody, "description": _ERROR_WHEN[s]}
+        s: {"model": ValidationErrorBody if s == 422 else ErrorBody, "description": ERROR_WHEN[s]}
         for s in statuses
     }
 
@@ -286,6 +287,9 @@ class Status(View):
     drive_state: str | None
     viser_url: str | None
     viser_port: int | None
+    estop_url: str | None = Field(
+        None, description="POST here to e-stop through the dedicated listener (own thread)"
+    )
     version: str
 
 

@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 from backend import __version__
+from backend.api.stream_hub import StreamHub
 from backend.console import Console
 
 
@@ -29,7 +30,9 @@ def observer_dict(console: Console) -> dict[str, Any]:
     }
 
 
-def status_dict(console: Console, request_host: str | None = None) -> dict[str, Any]:
+def status_dict(
+    console: Console, request_host: str | None = None, estop_port: int | None = None
+) -> dict[str, Any]:
     st = console.runtime.status
     rt = console.runtime
     active = console.recorder.active
@@ -37,6 +40,7 @@ def status_dict(console: Console, request_host: str | None = None) -> dict[str, 
     if host in ("0.0.0.0", "::", "") and request_host:
         host = request_host  # bound to all interfaces: point the browser where it came from
     viser = f"http://{host}:{console.viser_port}" if console.viser_port is not None else None
+    estop = f"http://{host}:{estop_port}/estop" if estop_port is not None else None
     return {
         "mode": st.mode.value,
         "fault": st.fault.as_dict() if st.fault else None,
@@ -59,11 +63,12 @@ def status_dict(console: Console, request_host: str | None = None) -> dict[str, 
         "drive_state": st.drive_state,
         "viser_url": viser,
         "viser_port": console.viser_port,
+        "estop_url": estop,  # the dedicated e-stop listener (README "Safety"), when served
         "version": __version__,
     }
 
 
-def metrics_text(console: Console, stream_clients: int) -> str:
+def metrics_text(console: Console, hub: StreamHub, refused: dict[str, int]) -> str:
     rt = console.runtime
     f = rt.timing_figures()
     st = rt.status
@@ -101,8 +106,18 @@ def metrics_text(console: Console, stream_clients: int) -> str:
     lines += [
         "# HELP countersteer_stream_clients WebSocket stream clients connected.",
         "# TYPE countersteer_stream_clients gauge",
-        f"countersteer_stream_clients {stream_clients}",
+        f"countersteer_stream_clients {len(hub.clients)}",
+        "# HELP countersteer_stream_dropped_total Stream clients dropped for reading too slowly.",
+        "# TYPE countersteer_stream_dropped_total counter",
+        f"countersteer_stream_dropped_total {hub.dropped_slow}",
+        "# HELP countersteer_stream_refused_total Stream clients refused at the client cap.",
+        "# TYPE countersteer_stream_refused_total counter",
+        f"countersteer_stream_refused_total {hub.refused_full}",
+        "# HELP countersteer_requests_refused_total Requests refused from their headers.",
+        "# TYPE countersteer_requests_refused_total counter",
     ]
+    for code, count in sorted(refused.items()):
+        lines.append(f'countersteer_requests_refused_total{{code="{code}"}} {count}')
     latest = rt.ring.latest()
     if latest is not None and math.isfinite(latest.rider_torque_nm):
         lines += [

@@ -30,7 +30,7 @@ def healthz(console: ConsoleDep) -> JSONResponse:
 @router.get("/api/status", response_model=sc.Status)
 def status(console: ConsoleDep, request: Request) -> dict[str, Any]:
     """Mode, fault, speed, rig kind, loop timing, applied parameters and gains."""
-    return status_dict(console, request.url.hostname)
+    return status_dict(console, request.url.hostname, request.app.state.estop_port)
 
 
 @router.get(
@@ -40,4 +40,4 @@ def status(console: ConsoleDep, request: Request) -> dict[str, Any]:
 )
 def metrics(console: ConsoleDep, request: Request) -> str:
     """Prometheus text format: loop lateness, overruns, faults, clients."""
-    return metrics_text(console, request.app.state.stream_clients)
+    return metrics_text(console, request.app.state.stream_hub, request.app.state.guard_refusals)

@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Query, WebSocket
 from fastapi.responses import JSONResponse
 
 from backend.api import schemas as sc
 from backend.api.deps import ConsoleDep
-from backend.api.views import status_dict
+from backend.api.stream_hub import StreamHub
 
 router = APIRouter(tags=["telemetry"])
-
-STREAM_PERIOD_S = 0.04  # 25 batches a second
-STATUS_EVERY = 12  # a status message every ~0.5 s on the stream
 
 
 @router.get("/api/telemetry", response_model=sc.Telemetry, responses=sc.error_responses(422))
@@ -38,39 +34,22 @@ def telemetry(
 
 
 @router.websocket("/api/stream")
-async def stream(
-    ws: WebSocket, console: ConsoleDep, decimation: int = 1, since: int | None = None
-) -> None:
-    """Push samples (every ``decimation``-th seq) with their sequence numbers, and status."""
+async def stream(ws: WebSocket, decimation: int = 1, since: int | None = None) -> None:
+    """Push samples (every ``decimation``-th seq) with their sequence numbers, and status.
+
+    One broadcast for all clients (``StreamHub``); a client that falls ~2 s behind is closed
+    with 1013, and past ``server.max_stream_clients`` a new one is refused."""
     if decimation < 1 or decimation > 1000:
         await ws.close(code=1008, reason="decimation must be within 1..1000")
         return
+    hub: StreamHub = ws.app.state.stream_hub
+    if len(hub.clients) >= hub.max_clients:
+        hub.refused_full += 1
+        await ws.close(code=1013, reason="too many stream clients")
+        return
     await ws.accept()
-    state = ws.app.state
-    state.stream_clients += 1
-    ring = console.runtime.ring
-    last = ring.head_seq if since is None else since
-    n = 0
-    try:
-        while True:
-            read = ring.read_since(last, 5000)
-            if read.samples:
-                last = read.samples[-1].seq
-                out = [s.as_dict() for s in read.samples if s.seq % decimation == 0]
-                if out or read.gap:
-                    await ws.send_json(
-                        {
-                            "type": "samples",
-                            "samples": out,
-                            "gap": read.gap,
-                            "head_seq": read.head_seq,
-                        }
-                    )
-            if n % STATUS_EVERY == 0:
-                await ws.send_json({"type": "status", **status_dict(console, ws.url.hostname)})
-            n += 1
-            await asyncio.sleep(STREAM_PERIOD_S)
-    except (WebSocketDisconnect, RuntimeError):
-        pass
-    finally:
-        state.stream_clients -= 1
+    client = hub.join(ws, decimation, since)
+    if client is None:
+        await ws.close(code=1013, reason="too many stream clients")
+        return
+    await hub.serve(client)
