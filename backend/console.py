@@ -8,6 +8,7 @@ import gc
 import logging
 import math
 import sys
+import time
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import replace
 from pathlib import Path
@@ -19,6 +20,7 @@ from backend import __version__
 from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, ObserverConfig, build_design, observer_poles
 from backend.control.identification_manager import IdentificationManager
+from backend.control.operator import LeaseView, OperatorLease
 from backend.control.parameters import ParameterSet, ParameterStore, table1
 from backend.control.recorder import Recorder
 from backend.control.runtime import ControlRuntime
@@ -110,8 +112,17 @@ class Console:
         )
         self.rig = rig if rig is not None else make_rig(settings, lockstep=lockstep)
         self.identification = IdentificationManager(self)
+        # the deadman's clock: wall (monotonic) when threaded, the tick count in lockstep
+        self.operator = OperatorLease(
+            settings.safety.operator_timeout_s,
+            clock_ns=(lambda: self.runtime.lockstep_clock_ns()) if lockstep else time.monotonic_ns,
+        )
         self.runtime = ControlRuntime(
-            settings, self.rig, design, on_identification_done=self.identification.on_capture
+            settings,
+            self.rig,
+            design,
+            on_identification_done=self.identification.on_capture,
+            operator=self.operator,
         )
         self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
         self.viewer: Any = None
@@ -205,6 +216,18 @@ class Console:
 
     def disarm(self) -> tuple[str, str]:
         return self._mode_command(cmd.Disarm())
+
+    def heartbeat(self, holder: str = "operator") -> LeaseView:
+        """Renew the operator lease (the deadman of RUN and IDENTIFY)."""
+        try:
+            return self.operator.beat(holder)
+        except ValueError as exc:
+            raise ConsoleError("validation_error", str(exc), 422) from None
+
+    def require_operator(self, what: str) -> None:
+        """Refuse before side effects when no operator is live (the loop checks again)."""
+        if not self.operator.alive():
+            raise ConsoleError("no_operator", self.operator.refusal(what))
 
     def estop(self) -> None:
         self.runtime.request_estop()

@@ -86,6 +86,7 @@ class SafetySettings(_Section):
     steer_trip_rad: float = Field(0.8, gt=0.0)
     steer_velocity_trip_rad_s: float = Field(12.0, gt=0.0)
     arm_blend_s: float = Field(1.0, ge=0.0)
+    operator_timeout_s: float = Field(0.5, gt=0.0, le=60.0)
 
     @model_validator(mode="after")
     def _limits(self) -> SafetySettings:

@@ -10,6 +10,7 @@ from fastapi.testclient import TestClient
 
 from backend.api import create_app
 from backend.console import Console
+from backend.control.operator import HeartbeatThread
 from backend.settings import load_settings
 
 TOKEN = "s3cret-token"
@@ -34,6 +35,8 @@ def client(tmp_path_factory):
         paths={"data_dir": data},
         server={"token": TOKEN},
         rig={"simulated_stale_after_periods": 30, "sim_drive_watchdog_periods": 30},
+        # and the operator deadman to 2 s (it is tested tick by tick in test_operator_deadman)
+        safety={"operator_timeout_s": 2.0},
     )
     console = Console(settings, with_viewer=False)
     app = create_app(console)
@@ -41,6 +44,15 @@ def client(tmp_path_factory):
         c.headers["Authorization"] = f"Bearer {TOKEN}"
         wait_for(lambda: c.get("/api/status").json()["seq"] > 10)
         yield c
+
+
+@pytest.fixture
+def operator(client):
+    """An operator holds the lease (RUN and IDENTIFY need one) for the test's duration."""
+    console = client.app.state.console
+    console.heartbeat("test")
+    with HeartbeatThread(lambda: console.heartbeat("test"), period_s=0.05):
+        yield
 
 
 @pytest.fixture(autouse=True)
@@ -126,7 +138,7 @@ def test_token_required_for_state_changes_but_not_estop(client):
     assert client.post("/api/reset").json()["mode"] == "IDLE"
 
 
-def test_arm_disarm_and_409(client):
+def test_arm_disarm_and_409(client, operator):
     r = client.post("/api/arm")
     assert r.status_code == 200 and r.json()["mode"] == "RUN"
     r = client.post("/api/identification")
@@ -237,7 +249,7 @@ def test_recordings(client):
     assert client.get("/api/recordings/nope/run.csv").status_code == 404
 
 
-def test_identification_conflicts_and_abort(client):
+def test_identification_conflicts_and_abort(client, operator):
     r = client.post("/api/identification", json={"duration_s": 30})
     assert r.status_code == 202
     run_id = r.json()["run_id"]
@@ -267,7 +279,7 @@ def test_openapi_documents_units_and_examples(client):
     assert speed["examples"] == [20.0]
 
 
-def test_sim_fault_injection_end_to_end(client):
+def test_sim_fault_injection_end_to_end(client, operator):
     """Injected NaN → FAULT with zero command, shown in status and metrics, reset only after
     the cause is gone."""
     client.post("/api/arm")

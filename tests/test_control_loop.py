@@ -31,9 +31,13 @@ def console(tmp_path):
     c.stop()
 
 
-def run(c: Console, n: int) -> list:
+def run(c: Console, n: int, operator: bool = True) -> list:
+    """``n`` periods of the world. With ``operator`` a heartbeat precedes every tick: the
+    operator is present (RUN and IDENTIFY need a live lease; the deadman tests pass False)."""
     out = []
     for _ in range(n):
+        if operator:
+            c.heartbeat("test")
         c.rig.advance()
         out.append(c.runtime.tick())
     return out

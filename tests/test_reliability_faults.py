@@ -100,6 +100,7 @@ class Rig:
     def tick(self, n: int = 1) -> Any:
         sample = None
         for _ in range(n):
+            self.console.heartbeat("test")  # the operator is present (the deadman's lease)
             self.console.rig.advance()
             sample = self.console.runtime.tick()
         return sample

@@ -450,6 +450,7 @@ class World:
 
     def tick(self, n: int = 1) -> None:
         for _ in range(n):
+            self.console.heartbeat("fuzz")  # the operator is present (the deadman's lease)
             self.console.rig.advance()
             self.console.runtime.tick()
         self.ticks_in_mode += n

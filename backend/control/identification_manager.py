@@ -82,6 +82,7 @@ class IdentificationManager:
                 raise ConsoleError(
                     "not_idle", f"identification needs IDLE, the console is in {mode}"
                 )
+            c.require_operator("identification")
             if c.rig.kind == "simulated":
                 from core.rider import RiderProfile
 

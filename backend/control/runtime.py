@@ -22,6 +22,7 @@ from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, Estimates, estimators_initial, estimators_step
 from backend.control.faults import Fault, FaultCode
 from backend.control.identification_runs import IdentificationCapture, IdentificationPlan
+from backend.control.operator import OperatorLease
 from backend.control.ring import SampleRing
 from backend.control.telemetry import Mode, TelemetrySample
 from backend.rig.base import DriveStatus, Rig, RigFaultCode, RigMeasurement
@@ -81,6 +82,7 @@ class ControlRuntime:
         *,
         on_identification_done: Callable[[IdentificationCapture], None] | None = None,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        operator: OperatorLease | None = None,
     ) -> None:
         self.settings = settings
         self.rig = rig
@@ -91,6 +93,8 @@ class ControlRuntime:
         self._design = design
         self._clock_ns = clock_ns
         self._on_identification_done = on_identification_done
+        # the deadman of RUN and IDENTIFY (judged every tick, see _check_operator)
+        self.operator = operator or OperatorLease(settings.safety.operator_timeout_s)
         self._commands: queue.SimpleQueue[cmd.Command] = queue.SimpleQueue()
         self._estop_requested = threading.Event()
         self.ring: SampleRing[TelemetrySample] = SampleRing(settings.loop.telemetry_ring_size)
@@ -138,6 +142,11 @@ class ControlRuntime:
     @property
     def design(self) -> ControlDesign:
         return self._design
+
+    def lockstep_clock_ns(self) -> int:
+        """The time base of ticks called without deadlines (``seq · dt``): the operator
+        lease's clock in lockstep, so heartbeats and the deadman need no wall clock."""
+        return round(self._seq * self.dt * 1e9)
 
     def timing_figures(self) -> TimingFigures:
         return self.timing.figures()
@@ -192,6 +201,7 @@ class ControlRuntime:
             self._estop_requested.clear()
             self._enter_estop(t)
         self._drain_commands(t)
+        self._check_operator(t)
 
         # ---- read the rig
         for rig_fault in self.rig.poll_faults():
@@ -329,6 +339,23 @@ class ControlRuntime:
             lateness_s=lateness_s,
             compute_s=self._last_compute_s,
         )
+
+    def _check_operator(self, t: float) -> None:
+        """Deadman: RUN and IDENTIFY stop by the loop's own judgement when the operator's
+        heartbeats stop (IDLE, FAULT and ESTOP need nobody). The motor goes to zero this tick."""
+        if self._mode not in (Mode.RUN, Mode.IDENTIFY) or self.operator.alive():
+            return
+        age = self.operator.age_ns()
+        since = "never" if age is None else f"for {age / 1e9:.3f} s"
+        self._latch(
+            FaultCode.OPERATOR_LOST,
+            f"no operator heartbeat {since} (limit {self.operator.timeout_s:g} s)",
+            t,
+        )
+
+    def _require_operator(self, what: str) -> None:
+        if not self.operator.alive():
+            raise cmd.CommandRefusedError("no_operator", self.operator.refusal(what))
 
     def _check_measurement(self, angle: float, current: float, velocity: float, t: float) -> None:
         sf = self.settings.safety
@@ -495,6 +522,7 @@ class ControlRuntime:
             m = self._last_measurement
             if m is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
+            self._require_operator("arm")
             status = self.rig.drive_status()
             if status is not None and _drive_in_fault(status):
                 raise cmd.CommandRefusedError(
@@ -547,6 +575,7 @@ class ControlRuntime:
                 )
             if self._last_measurement is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
+            self._require_operator("identification")
             self._plan = c.plan
             self._capture = IdentificationCapture.for_plan(c.plan)
             self._ident_index = 0

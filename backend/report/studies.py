@@ -450,6 +450,7 @@ def closed_loop_step(
         try:
 
             def tick() -> tuple[object, object]:
+                console.heartbeat("report")  # this script is the operator: it holds the lease
                 console.rig.advance()  # type: ignore[attr-defined]
                 sample = console.runtime.tick()
                 return sample, console.rig.drive.last_sample  # type: ignore[attr-defined]

@@ -1,0 +1,192 @@
+"""The operator deadman, tick by tick on the lockstep simulated rig (no threads, no sleeps).
+
+In lockstep the lease's clock is the loop's own time base (``seq · dt``), so the tick at which
+the deadman must trip is known exactly: the first tick whose age since the last heartbeat
+exceeds ``safety.operator_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from backend.console import Console, ConsoleError
+from backend.control.operator import HeartbeatThread, OperatorLease
+from backend.control.telemetry import Mode
+from backend.settings import load_settings
+from core.rider import RiderProfile
+
+
+@pytest.fixture
+def console(tmp_path):
+    settings = load_settings(
+        paths={"data_dir": tmp_path},
+        rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
+    )
+    c = Console(settings, lockstep=True, with_viewer=False)
+    yield c
+    c.stop()
+
+
+def run(c: Console, n: int, operator: bool) -> list:
+    out = []
+    for _ in range(n):
+        if operator:
+            c.heartbeat("test")
+        c.rig.advance()
+        out.append(c.runtime.tick())
+    return out
+
+
+def periods_to_trip(c: Console) -> int:
+    """Ticks after the last heartbeat's tick until the deadman trips: the first age > timeout."""
+    return math.floor(c.settings.safety.operator_timeout_s / c.dt + 1e-9) + 1
+
+
+def test_the_default_timeout_is_half_a_second_from_config(console):
+    assert console.settings.safety.operator_timeout_s == 0.5
+    assert console.operator.timeout_s == 0.5
+    assert periods_to_trip(console) == 51  # 100 Hz: 50 periods of age still hold the lease
+
+
+def test_idle_never_faults_for_lack_of_an_operator(console):
+    samples = run(console, 300, operator=False)
+    assert {s.mode for s in samples} == {"IDLE"}
+    assert console.runtime.fault_counts.get("OPERATOR_LOST", 0) == 0
+
+
+def test_arm_and_identification_without_a_lease_are_refused_and_change_nothing(console):
+    run(console, 10, operator=False)
+    rider_before = console.rig.drive.rider
+    for start in (console.arm, lambda: console.identification.start(duration_s=5.0)):
+        with pytest.raises(ConsoleError) as exc:
+            start()
+        assert exc.value.code == "no_operator"
+        assert "heartbeat" in str(exc.value)
+        assert console.runtime.status.mode is Mode.IDLE
+    assert console.rig.drive.rider is rider_before  # refused before the rider is touched
+    assert console.identification.list() == []
+    # a heartbeat that has lapsed is no lease either
+    console.heartbeat("test")
+    run(console, periods_to_trip(console), operator=False)
+    with pytest.raises(ConsoleError) as exc:
+        console.arm()
+    assert exc.value.code == "no_operator"
+
+
+@pytest.mark.parametrize("mode", ["RUN", "IDENTIFY"])
+def test_lost_operator_stops_the_motor_at_the_exact_tick(console, mode):
+    run(console, 10, operator=True)
+    if mode == "RUN":
+        console.arm()
+        console.set_rider(RiderProfile(kind="step", torque_nm=5.0))
+    else:
+        console.identification.start(duration_s=30.0)
+    run(console, 120, operator=True)  # driving: the command is not zero
+    console.heartbeat("test")  # the last heartbeat, stamped at this tick's time
+    samples = run(console, periods_to_trip(console) + 5, operator=False)
+    k = periods_to_trip(console)
+    assert all(s.mode == mode for s in samples[:k]), "tripped before the timeout"
+    assert any(s.motor_voltage_v != 0.0 for s in samples[:k])
+    tripped = samples[k]
+    assert tripped.mode == "FAULT" and tripped.fault_code == "OPERATOR_LOST"
+    assert tripped.motor_voltage_v == 0.0  # the detecting tick already commands zero
+    assert all(s.motor_voltage_v == 0.0 for s in samples[k:])
+    console.rig.advance()
+    assert console.rig.drive.applied_voltage_v == 0.0
+    fault = console.runtime.status.fault
+    assert fault.code == "OPERATOR_LOST" and fault.mode_before == mode
+    assert "no operator heartbeat for 0.51" in fault.reason and "limit 0.5 s" in fault.reason
+    assert "heartbeat" in fault.remedy
+    if mode == "IDENTIFY":
+        (rec,) = console.identification.list()
+        rec = console.identification.wait(rec.run_id, timeout_s=10.0)
+        assert rec.state == "aborted" and "OPERATOR_LOST" in (rec.error or "")
+
+
+def test_heartbeats_keep_run_going_and_reset_then_rearm_needs_a_fresh_one(console):
+    run(console, 10, operator=True)
+    console.arm()
+    # one heartbeat every 50 periods (exactly the timeout): never lost
+    for _ in range(6):
+        console.heartbeat("test")
+        assert {s.mode for s in run(console, 50, operator=False)} == {"RUN"}
+    run(console, 2, operator=False)
+    assert console.runtime.status.fault.code == "OPERATOR_LOST"
+    # reset goes to IDLE (IDLE needs nobody); the next arm needs a live lease again
+    console.reset()
+    assert console.runtime.status.mode is Mode.IDLE
+    with pytest.raises(ConsoleError) as exc:
+        console.arm()
+    assert exc.value.code == "no_operator"
+    console.heartbeat("test")
+    assert console.arm() == ("armed", "RUN")
+
+
+def test_estop_outranks_the_deadman(console):
+    run(console, 10, operator=True)
+    console.arm()
+    console.estop()
+    run(console, 100, operator=False)
+    st = console.runtime.status
+    assert st.mode is Mode.ESTOP and st.fault.code == "ESTOP"
+
+
+# ---------------------------------------------------------------------- the lease itself
+class FakeClock:
+    def __init__(self) -> None:
+        self.ns = 0
+
+    def __call__(self) -> int:
+        return self.ns
+
+
+def test_lease_age_alive_and_view_on_an_injected_clock():
+    clock = FakeClock()
+    lease = OperatorLease(0.5, clock_ns=clock)
+    assert not lease.alive() and lease.age_ns() is None
+    assert lease.view().as_dict() == {
+        "alive": False,
+        "age_s": None,
+        "timeout_s": 0.5,
+        "holder": None,
+        "heartbeats": 0,
+    }
+    clock.ns = 1_000_000_000
+    view = lease.beat("dashboard")
+    assert view.alive and view.age_s == 0.0 and view.holder == "dashboard"
+    clock.ns += 500_000_000
+    assert lease.alive()  # exactly the timeout still holds
+    clock.ns += 1
+    assert not lease.alive() and lease.view().age_s == pytest.approx(0.500000001)
+    assert lease.view().heartbeats == 1
+
+
+@pytest.mark.parametrize("holder", ["", "x" * 65, "a b", "ü", "<script>"])
+def test_bad_holder_names_are_refused_and_renew_nothing(console, holder):
+    with pytest.raises(ConsoleError) as exc:
+        console.heartbeat(holder)
+    assert exc.value.code == "validation_error" and exc.value.status == 422
+    assert console.operator.view().heartbeats == 0
+
+
+def test_heartbeat_thread_beats_until_stopped_and_counts_errors():
+    import threading
+
+    calls: list[int] = []
+    five = threading.Event()
+
+    def beat() -> None:
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError("server away")
+        if len(calls) >= 5:
+            five.set()
+
+    hb = HeartbeatThread(beat, period_s=0.0)
+    with hb:
+        assert five.wait(30.0)
+    n = len(calls)
+    assert hb.errors == 1 and isinstance(hb.last_error, OSError)
+    assert len(calls) == n  # stopped: no more beats
