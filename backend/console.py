@@ -8,9 +8,10 @@ import gc
 import logging
 import math
 import sys
+import threading
 import time
 from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,16 @@ COMMAND_TIMEOUT_PERIODS = 50
 
 class ConsoleError(CountersteerError):
     """A refused console operation (``code`` machine-readable, ``status`` the HTTP status)."""
+
+
+@dataclass(frozen=True)
+class AppliedSettings:
+    """What the running design was built from. It travels with the design in the same
+    command and the loop swaps both in one step: reads never see one without the other."""
+
+    gains: pid.PidGains
+    observer: ObserverConfig
+    parameters: ParameterSet
 
 
 def make_rig(settings: Settings, lockstep: bool = False) -> Rig:
@@ -99,16 +110,18 @@ class Console:
         self.sensor_config = load_handlebar_toml()
         self.sharp_params = load_sharp_params()
         self.param_store = ParameterStore(self.data_dir)
-        self.parameters: ParameterSet = self.param_store.load() or table1()
-        self.gains = pid.PidGains(**settings.pid.model_dump())
-        self.observer_config = ObserverConfig(
-            kind=settings.observer.kind,
-            settling_time_s=settings.observer.settling_time_s,
-            overshoot=settings.observer.overshoot,
-            poles=None,
+        applied = AppliedSettings(
+            gains=pid.PidGains(**settings.pid.model_dump()),
+            observer=ObserverConfig(
+                kind=settings.observer.kind,
+                settling_time_s=settings.observer.settling_time_s,
+                overshoot=settings.observer.overshoot,
+                poles=None,
+            ),
+            parameters=self.param_store.load() or table1(),
         )
         design = self._design(
-            self.parameters, self.gains, self.observer_config, settings.bike.speed_m_s
+            applied.parameters, applied.gains, applied.observer, settings.bike.speed_m_s
         )
         self.rig = rig if rig is not None else make_rig(settings, lockstep=lockstep)
         self.identification = IdentificationManager(self)
@@ -124,6 +137,12 @@ class Console:
             on_identification_done=self.identification.on_capture,
             operator=self.operator,
         )
+        self.runtime.applied = applied
+        # One writer of the design at a time (gains, observer, speed, parameters): build, submit,
+        # wait and bookkeep under this lock (web threads only; the loop never takes it).
+        self._settings_lock = threading.RLock()
+        self.command_timeout_s = COMMAND_TIMEOUT_PERIODS * self.dt + 1.0
+        self.lockstep_periods_per_command = COMMAND_TIMEOUT_PERIODS
         self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
         self.viewer: Any = None
         self.viser_port: int | None = None
@@ -167,6 +186,21 @@ class Console:
 
     # ------------------------------------------------------------------ helpers
     @property
+    def gains(self) -> pid.PidGains:
+        """The PID gains the loop runs (read from its design: one truth)."""
+        return self.runtime.design.pid
+
+    @property
+    def observer_config(self) -> ObserverConfig:
+        """The observer specification of the design the loop runs."""
+        return self.runtime.applied.observer
+
+    @property
+    def parameters(self) -> ParameterSet:
+        """The handlebar parameter set of the design the loop runs."""
+        return self.runtime.applied.parameters
+
+    @property
     def plant(self) -> HandlebarParams:
         return self.parameters.plant(self.rig_constants)
 
@@ -185,22 +219,32 @@ class Console:
         )
 
     def _run(self, command: cmd.Command) -> Any:
-        """Submit a command, wait for the loop to take it, return its result."""
+        """Submit a command, wait for the loop to take it, return its result.
+
+        A command the loop has not taken within ``command_timeout_s`` is cancelled: the loop
+        skips a cancelled command, so a 503 ``loop_not_responding`` is never applied later."""
         self.runtime.submit(command)
         if self.lockstep:  # no threads: run the drive and the loop until the command is taken
-            for _ in range(COMMAND_TIMEOUT_PERIODS):
+            for _ in range(self.lockstep_periods_per_command):
                 self.rig.advance()  # type: ignore[attr-defined]
                 self.runtime.tick()
                 if command.future.done():
                     break
         try:
-            return command.future.result(timeout=COMMAND_TIMEOUT_PERIODS * self.dt + 1.0)
+            try:
+                return command.future.result(timeout=self.command_timeout_s)
+            except FutureTimeout:
+                if command.future.cancel():
+                    raise ConsoleError(
+                        "loop_not_responding",
+                        f"the control loop did not take the command within "
+                        f"{self.command_timeout_s:g} s; it was cancelled and will not be applied",
+                        503,
+                    ) from None
+                # the loop took it at the very instant of the timeout: it runs within the tick
+                return command.future.result(timeout=self.command_timeout_s)
         except cmd.CommandRefusedError as exc:
             raise ConsoleError(exc.code, str(exc)) from None
-        except FutureTimeout:
-            raise ConsoleError(
-                "loop_not_responding", "the control loop did not answer", 503
-            ) from None
 
     def latest(self) -> TelemetrySample | None:
         return self.runtime.ring.latest()
@@ -244,7 +288,8 @@ class Console:
                 422,
             )
         model = sharp.discretize(self.sharp_params, float(speed_m_s), self.dt)
-        self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
+        with self._settings_lock:
+            self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
         return float(speed_m_s)
 
     def check_gains(self, gains: pid.PidGains) -> list[complex]:
@@ -268,36 +313,37 @@ class Console:
             )
         return [complex(p) for p in poles]
 
+    def _apply_design(self, design: ControlDesign, **changes: Any) -> None:
+        """Submit a design with what it was built from (``changes`` to AppliedSettings): the
+        loop takes both in one step. Call with the settings lock held."""
+        applied = replace(self.runtime.applied, **changes)
+        self._run(cmd.ApplyDesign(design=design, parameters=applied.parameters, applied=applied))
+
     def set_gains(self, **changes: float) -> pid.PidGains:
-        try:
-            new = replace(self.gains, **changes)
-        except (TypeError, ValueError) as exc:
-            raise ConsoleError("validation_error", str(exc), 422) from None
-        self.check_gains(new)
-        design = replace(self.runtime.design, pid=new)
-        self._run(cmd.ApplyDesign(design=design))
-        self.gains = new
-        return new
+        with self._settings_lock:
+            try:
+                new = replace(self.gains, **changes)
+            except (TypeError, ValueError) as exc:
+                raise ConsoleError("validation_error", str(exc), 422) from None
+            self.check_gains(new)
+            self._apply_design(replace(self.runtime.design, pid=new), gains=new)
+            return new
 
     def set_observer(self, config: ObserverConfig) -> ObserverConfig:
         if config.kind not in ("luenberger", "kalman"):
             raise ConsoleError("validation_error", f"unknown observer kind {config.kind!r}", 422)
-        current = self.runtime.design
-        if replace(config, kind=self.observer_config.kind) == self.observer_config:
-            # only the active kind changes: both observers already run, nothing restarts
-            self._run(cmd.ApplyDesign(design=replace(current, observer_kind=config.kind)))
-            self.observer_config = config
+        with self._settings_lock:
+            current = self.runtime.design
+            if replace(config, kind=self.observer_config.kind) == self.observer_config:
+                # only the active kind changes: both observers already run, nothing restarts
+                self._apply_design(replace(current, observer_kind=config.kind), observer=config)
+                return config
+            try:
+                design = self._design(self.parameters, self.gains, config, current.bike.speed_m_s)
+            except ValueError as exc:
+                raise ConsoleError("observer_design_failed", str(exc), 422) from None
+            self._apply_design(replace(design, bike=current.bike), observer=config)
             return config
-        try:
-            design = self._design(
-                self.parameters, self.gains, config, self.runtime.design.bike.speed_m_s
-            )
-        except ValueError as exc:
-            raise ConsoleError("observer_design_failed", str(exc), 422) from None
-        design = replace(design, bike=self.runtime.design.bike)
-        self._run(cmd.ApplyDesign(design=design))
-        self.observer_config = config
-        return config
 
     def observer_poles(self) -> list[complex]:
         return observer_poles(self.runtime.design)
@@ -334,7 +380,8 @@ class Console:
         self.rig.clear_injections()
 
     def apply_parameters(self, params: ParameterSet) -> ParameterSet:
-        """Redesign observers for new parameters, keep the gains only if still stable, save."""
+        """Redesign observers for new parameters (refused if the gains would be unstable with
+        them), save, then swap: atomic, a failure changes nothing and says so."""
         try:
             plant = params.plant(self.rig_constants)
         except ValueError as exc:
@@ -347,13 +394,27 @@ class Console:
                 409,
                 closed_loop_poles=[complex(p) for p in poles],
             )
-        design = self._design(
-            params, self.gains, self.observer_config, self.runtime.design.bike.speed_m_s
-        )
-        design = replace(design, bike=self.runtime.design.bike)
-        self._run(cmd.ApplyDesign(design=design, parameters=params))
-        self.param_store.save(params)
-        self.parameters = params
+        with self._settings_lock:
+            current = self.runtime.design
+            design = self._design(params, self.gains, self.observer_config, current.bike.speed_m_s)
+            mark = self.param_store.mark()
+            # saved first, then swapped: a failed save changes nothing, a failed swap is undone
+            try:
+                self.param_store.save(params)
+            except OSError as exc:
+                raise ConsoleError(
+                    "save_failed",
+                    f"parameters not saved ({exc.strerror or exc}); nothing changed",
+                    507,
+                ) from None
+            try:
+                self._apply_design(replace(design, bike=current.bike), parameters=params)
+            except ConsoleError:
+                try:
+                    self.param_store.undo(mark)
+                except OSError:
+                    log.exception("the previous parameter set could not be put back")
+                raise
         return params
 
     def sidecar(self) -> dict[str, Any]:

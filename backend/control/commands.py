@@ -53,6 +53,7 @@ class ApplyDesign(Command):
 
     design: Any  # backend.control.blocks.ControlDesign
     parameters: Any = None  # backend.control.parameters.ParameterSet when a new set is applied
+    applied: Any = None  # backend.console.AppliedSettings: swapped with the design, one step
 
 
 @dataclass

@@ -2,14 +2,18 @@
 
 ``<data_dir>/parameters.json`` holds the last applied set (written atomically: temp file, fsync,
 rename, so a crash leaves the old or the new set, never half of one);
-``parameters-history.jsonl`` keeps every set ever applied.
+``parameters-history.jsonl`` keeps every set ever applied. A save is all or nothing: the
+history line is appended (and cut back if the write fails or is short) before the rename, so a
+full disk leaves both files as they were and raises ``OSError``.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -78,10 +82,21 @@ class ParameterStoreError(Exception):
     pass
 
 
+def write_all(write: Callable[[int, bytes], int], fd: int, data: bytes) -> None:
+    """Write every byte or raise ``OSError`` (a short write, e.g. a full disk, is ENOSPC)."""
+    view = memoryview(data)
+    while view:
+        n = write(fd, view)
+        if n <= 0:
+            raise OSError(errno.ENOSPC, "short write: no space left on device")
+        view = view[n:]
+
+
 class ParameterStore:
-    def __init__(self, data_dir: Path) -> None:
+    def __init__(self, data_dir: Path, write: Callable[[int, bytes], int] = os.write) -> None:
         self.path = Path(data_dir) / "parameters.json"
         self.history_path = Path(data_dir) / "parameters-history.jsonl"
+        self._write = write  # injectable: tests fail it with ENOSPC and short writes
 
     def load(self) -> ParameterSet | None:
         """The last applied set, or None if none was ever applied. A corrupt file is an error."""
@@ -100,13 +115,49 @@ class ParameterStore:
         return ParameterSet(**values, provenance=prov)
 
     def save(self, p: ParameterSet) -> None:
+        """Make ``p`` the saved set, or raise ``OSError`` with both files unchanged."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(p.as_dict(), indent=2)
         tmp = self.path.with_suffix(".json.tmp")
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            try:
+                write_all(self._write, fd, json.dumps(p.as_dict(), indent=2).encode())
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            self._append_history((json.dumps(p.as_dict()) + "\n").encode())
+        except OSError:
+            tmp.unlink(missing_ok=True)
+            raise
         os.replace(tmp, self.path)
-        with open(self.history_path, "a", encoding="utf-8") as f:
-            f.write(json.dumps(p.as_dict()) + "\n")
+
+    def mark(self) -> tuple[bytes | None, int]:
+        """What is saved now, for :meth:`undo` (a set saved but then not swapped in)."""
+        current = self.path.read_bytes() if self.path.exists() else None
+        size = self.history_path.stat().st_size if self.history_path.exists() else 0
+        return current, size
+
+    def undo(self, mark: tuple[bytes | None, int]) -> None:
+        """Put both files back as :meth:`mark` saw them (the history cut back, not added to)."""
+        current, size = mark
+        if current is None:
+            self.path.unlink(missing_ok=True)
+        else:
+            tmp = self.path.with_suffix(".json.tmp")
+            tmp.write_bytes(current)
+            os.replace(tmp, self.path)
+        if self.history_path.exists():
+            os.truncate(self.history_path, size)
+
+    def _append_history(self, line: bytes) -> None:
+        fd = os.open(self.history_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        try:
+            size = os.fstat(fd).st_size
+            try:
+                write_all(self._write, fd, line)
+                os.fsync(fd)
+            except OSError:
+                os.ftruncate(fd, size)  # never a torn line in the history
+                raise
+        finally:
+            os.close(fd)

@@ -91,6 +91,8 @@ class ControlRuntime:
         if abs(design.dt - self.dt) > 1e-12:
             raise ValueError(f"design dt {design.dt} does not match the loop period {self.dt}")
         self._design = design
+        self.applied: Any = None  # what the console built the running design from (opaque here)
+        self.commands_cancelled = 0  # timed out on the web side: skipped, never applied
         self._clock_ns = clock_ns
         self._on_identification_done = on_identification_done
         # the deadman of RUN and IDENTIFY (judged every tick, see _check_operator)
@@ -499,6 +501,9 @@ class ControlRuntime:
                 c = self._commands.get_nowait()
             except queue.Empty:
                 return
+            if not c.future.set_running_or_notify_cancel():
+                self.commands_cancelled += 1  # the caller gave up (503): never applied late
+                continue
             try:
                 result = self._apply(c, t)
             except cmd.CommandRefusedError as exc:
@@ -555,6 +560,8 @@ class ControlRuntime:
             return "speed set"  # the bike state keeps its meaning across speeds
         if isinstance(c, cmd.ApplyDesign):
             self._swap_design(c.design)
+            if c.applied is not None:
+                self.applied = c.applied  # the same step as the design: one truth for reads
             return "applied"
         if isinstance(c, cmd.SetRider):
             setter = getattr(self.rig, "set_rider", None)
