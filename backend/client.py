@@ -1,17 +1,26 @@
 """A small Python client for scripted experiments against ``countersteer serve``.
 
 from backend.client import CountersteerClient
-with CountersteerClient("http://127.0.0.1:8000", token=None) as cs:
+with CountersteerClient("http://127.0.0.1:8000", token=None) as cs, cs.lease():
     cs.arm(); cs.set_rider("step", torque_nm=10.0)
     samples = cs.telemetry(since=-1)["samples"]
+
+RUN and IDENTIFY need a live operator: ``cs.lease()`` holds the deadman's lease with a
+heartbeat thread while the block runs; when the script ends (or hangs in a way that stops the
+thread, or the server stops hearing it) the loop stops the motor itself (``OPERATOR_LOST``).
 """
 
 from __future__ import annotations
 
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import httpx
+
+from backend.control.operator import HeartbeatThread
 
 
 class ApiError(Exception):
@@ -28,6 +37,10 @@ class CountersteerClient:
     def __init__(self, base_url: str, token: str | None = None, timeout_s: float = 10.0) -> None:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self._http = httpx.Client(base_url=base_url, headers=headers, timeout=timeout_s)
+        # heartbeats on their own connection: never queued behind a slow call of the script
+        self._beat_http = httpx.Client(base_url=base_url, headers=headers, timeout=timeout_s)
+        self._beat_lock = threading.Lock()
+        self._lease: HeartbeatThread | None = None
 
     def __enter__(self) -> CountersteerClient:
         return self
@@ -36,10 +49,16 @@ class CountersteerClient:
         self.close()
 
     def close(self) -> None:
+        if self._lease is not None:
+            self._lease.stop()
+            self._lease = None
         self._http.close()
+        self._beat_http.close()
 
-    def _call(self, method: str, path: str, **kwargs: Any) -> Any:
-        r = self._http.request(method, path, **kwargs)
+    def _call(
+        self, method: str, path: str, *, http: httpx.Client | None = None, **kwargs: Any
+    ) -> Any:
+        r = (http or self._http).request(method, path, **kwargs)
         if r.status_code >= 400:
             try:
                 body = r.json()
@@ -61,6 +80,35 @@ class CountersteerClient:
 
     def disarm(self) -> dict[str, Any]:
         return self._call("POST", "/api/disarm")
+
+    # ------------------------------------------------------------------ operator lease
+    def heartbeat(self, holder: str = "python-client") -> dict[str, Any]:
+        """Renew the operator lease once; returns it (``alive``, ``timeout_s``, ...)."""
+        with self._beat_lock:  # httpx clients are not shared between threads
+            return self._call(
+                "POST",
+                "/api/operator/heartbeat",
+                http=self._beat_http,
+                json={"holder": holder},
+                timeout=2.0,
+            )
+
+    @contextmanager
+    def lease(
+        self, holder: str = "python-client", period_s: float | None = None
+    ) -> Iterator[HeartbeatThread]:
+        """Hold the operator lease while the block runs: a heartbeat now (errors raise here),
+        then a daemon thread beats every ``period_s`` (default a quarter of the server's
+        timeout). Leaving the block stops the beats; a RUN left on then stops by the deadman."""
+        first = self.heartbeat(holder)
+        period = period_s if period_s is not None else float(first["timeout_s"]) / 4.0
+        beats = HeartbeatThread(lambda: self.heartbeat(holder), period, name="operator-lease")
+        self._lease = beats.start()
+        try:
+            yield beats
+        finally:
+            beats.stop()
+            self._lease = None
 
     def estop(self) -> dict[str, Any]:
         return self._call("POST", "/api/estop")

@@ -34,6 +34,8 @@ import httpx
 import viser
 import websockets
 
+from backend.client import CountersteerClient
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -227,20 +229,23 @@ def run(sc: Scenario, seconds: float) -> dict[str, object]:
             # capsize the virtual bike during the window (at 20 m/s it would: capsize grows)
             api.put("/api/speed", json={"speed_m_s": 8.0})
             api.put("/api/rider", json={"profile": "sine", "torque_nm": 3.0, "frequency_hz": 0.5})
-            api.post("/api/arm")
-            hogs = [
-                subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                for _ in range(sc.cpu_hogs)
-            ]
-            t_start = time.monotonic()
-            rec = api.post("/api/recordings/start", json={"name": "bench"}).json()
-            try:
-                load = asyncio.run(drive(sc, srv, seconds))
-            finally:
-                for h in hogs:
-                    h.kill()
-                    h.wait()
-            done = api.post("/api/recordings/stop").json()
+            # the operator's lease (RUN needs one): a heartbeat thread of its own, as a script
+            operator = CountersteerClient(srv.url)
+            with operator, operator.lease("bench"):
+                api.post("/api/arm")
+                hogs = [
+                    subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                    for _ in range(sc.cpu_hogs)
+                ]
+                t_start = time.monotonic()
+                rec = api.post("/api/recordings/start", json={"name": "bench"}).json()
+                try:
+                    load = asyncio.run(drive(sc, srv, seconds))
+                finally:
+                    for h in hogs:
+                        h.kill()
+                        h.wait()
+                done = api.post("/api/recordings/stop").json()
             elapsed = time.monotonic() - t_start
             status = api.get("/api/status").json()
             rows = list(

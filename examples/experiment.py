@@ -1,7 +1,8 @@
 """A whole experiment over HTTP, as a script would run it.
 
 identification run → apply → arm → 10 N m rider step (simulated rig) → download the recording →
-print the rider-torque estimate's settling time and overshoot against the step.
+print the rider-torque estimate's settling time and overshoot against the step. The script
+holds the operator lease (``cs.lease()``) throughout: if it dies, the motor stops by itself.
 
     .venv/bin/python examples/experiment.py --url http://127.0.0.1:8000 [--token T] [--quick]
 """
@@ -42,7 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="short identification (tests)")
     args = ap.parse_args(argv)
 
-    with CountersteerClient(args.url, token=args.token, timeout_s=30.0) as cs:
+    # the lease: RUN and IDENTIFY need a live operator; this script is one while it runs
+    with (
+        CountersteerClient(args.url, token=args.token, timeout_s=30.0) as cs,
+        cs.lease("experiment"),
+    ):
         st = cs.status()
         print(f"console: {st['mode']} on the {st['rig_kind']} rig at {st['rate_hz']} Hz")
         if st["mode"] in ("FAULT", "ESTOP"):

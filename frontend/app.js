@@ -10,6 +10,7 @@ import { ParametersPanel } from "./panels/parameters.js";
 import { RecordingsPanel } from "./panels/recordings.js";
 import { RiderPanel, SpeedPanel } from "./panels/bike.js";
 import { ViewerPanel } from "./panels/viewer.js";
+import { OperatorHeartbeat } from "./operator.js";
 import { StatusBar, toast } from "./status.js";
 import { Stream } from "./stream.js";
 
@@ -82,6 +83,8 @@ $("token-form").addEventListener("submit", (ev) => {
 });
 
 // For the browser tests and for the curious: the live objects, read-only use.
-window.countersteer = { stream, plots, panels, statusBar };
+const operator = new OperatorHeartbeat();
+window.countersteer = { stream, plots, panels, statusBar, operator };
 
+operator.start(); // the deadman's lease: RUN and IDENTIFY need this page open and visible
 stream.start();

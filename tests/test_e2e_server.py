@@ -33,6 +33,8 @@ def server(tmp_path):
         # shared machines stall threads for tens of ms: widen the watchdogs for this test
         "COUNTERSTEER_RIG__SIMULATED_STALE_AFTER_PERIODS": "100",
         "COUNTERSTEER_RIG__SIM_DRIVE_WATCHDOG_PERIODS": "100",
+        # and the operator deadman: the example's heartbeat thread stalls with the machine
+        "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "3",
     }
     proc = subprocess.Popen(
         [

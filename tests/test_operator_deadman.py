@@ -190,3 +190,97 @@ def test_heartbeat_thread_beats_until_stopped_and_counts_errors():
     n = len(calls)
     assert hb.errors == 1 and isinstance(hb.last_error, OSError)
     assert len(calls) == n  # stopped: no more beats
+
+
+# ---------------------------------------------------------------------- over HTTP
+@pytest.fixture
+def api(console):
+    from fastapi.testclient import TestClient
+
+    from backend.api import create_app
+
+    run(console, 10, operator=False)
+    with TestClient(create_app(console, manage_lifecycle=False)) as client:
+        yield client
+
+
+def test_heartbeat_endpoint_renews_the_lease_and_status_shows_it(api, console):
+    st = api.get("/api/status").json()
+    assert st["operator"] == {
+        "alive": False,
+        "age_s": None,
+        "timeout_s": 0.5,
+        "holder": None,
+        "heartbeats": 0,
+    }
+    r = api.post("/api/arm")
+    assert r.status_code == 409 and r.json()["code"] == "no_operator", r.text
+    r = api.post("/api/operator/heartbeat", json={"holder": "dashboard"})
+    assert r.status_code == 200, r.text
+    lease = r.json()
+    assert lease["alive"] and lease["holder"] == "dashboard" and lease["timeout_s"] == 0.5
+    assert api.post("/api/operator/heartbeat").json()["holder"] == "operator"  # body optional
+    assert api.get("/api/status").json()["operator"]["heartbeats"] == 2
+    assert api.post("/api/arm").json()["mode"] == "RUN"
+    run(console, periods_to_trip(console), operator=False)
+    st = api.get("/api/status").json()
+    assert st["mode"] == "FAULT" and st["fault"]["code"] == "OPERATOR_LOST"
+    assert st["operator"]["alive"] is False
+    r = api.post("/api/operator/heartbeat", json={"holder": "not ok"})
+    assert r.status_code == 422 and r.json()["code"] == "validation_error"
+
+
+def test_heartbeat_needs_the_token_when_one_is_set(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from backend.api import create_app
+
+    settings = load_settings(paths={"data_dir": tmp_path}, server={"token": "t0ken"})
+    c = Console(settings, lockstep=True, with_viewer=False)
+    try:
+        with TestClient(create_app(c, manage_lifecycle=False)) as client:
+            assert client.post("/api/operator/heartbeat").status_code == 401
+            assert c.operator.view().heartbeats == 0
+            ok = client.post("/api/operator/heartbeat", headers={"Authorization": "Bearer t0ken"})
+            assert ok.status_code == 200 and ok.json()["alive"]
+    finally:
+        c.stop()
+
+
+# ---------------------------------------------------------------------- the threaded loop
+def test_the_threaded_loop_stops_a_lapsed_lease_by_itself(tmp_path):
+    """The served shape (loop thread at real deadlines), the lease on an injected clock: once
+    the clock passes the timeout with no heartbeat, the loop alone latches OPERATOR_LOST and
+    commands zero; no request is needed (a starved web server ends safe)."""
+    import threading
+
+    settings = load_settings(
+        paths={"data_dir": tmp_path},
+        rig={"simulated_stale_after_periods": 30, "sim_drive_watchdog_periods": 30},
+    )
+    c = Console(settings, with_viewer=False)
+    clock = FakeClock()
+    c.operator.clock_ns = clock
+    c.start()
+    try:
+        tripped = threading.Event()
+        for _ in range(2000):  # the first measurement (bounded wait on a condition)
+            if c.runtime.ring.latest() is not None:
+                break
+            tripped.wait(0.01)
+        c.heartbeat("test")
+        assert c.arm()[1] == "RUN"
+        head = c.runtime.ring.head_seq
+        clock.ns += 500_000_001  # the lease lapses now: nothing else happens on the web side
+        for _ in range(2000):
+            if c.runtime.status.mode is Mode.FAULT:
+                tripped.set()
+                break
+            tripped.wait(0.01)
+        assert tripped.is_set(), c.runtime.status
+        assert c.runtime.status.fault.code == "OPERATOR_LOST"
+        samples = c.runtime.ring.read_since(head, 10000).samples
+        first = next(i for i, s in enumerate(samples) if s.mode == "FAULT")
+        assert all(s.motor_voltage_v == 0.0 for s in samples[first:])
+    finally:
+        c.stop()

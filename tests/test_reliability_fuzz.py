@@ -47,7 +47,8 @@ TOKEN = "fuzz-token"
 SEED = 20100901  # fixed: a failure reproduces
 CASES_PER_MODE = 100
 MODES = ("IDLE", "RUN", "IDENTIFY", "FAULT", "ESTOP")
-VOLATILE_STATUS = ("time_s", "seq", "timing", "drive_state")  # clocks and the drive's report
+# clocks, the drive's report and the operator lease (renewed every tick by the harness)
+VOLATILE_STATUS = ("time_s", "seq", "timing", "drive_state", "operator")
 LATENCY_BUDGET_S = 2.0  # no operator request may hold the server longer (shared CI included)
 RUN_REARM_TICKS = 300  # re-arm before the hands-off virtual bike could drift to its roll limit
 

@@ -22,6 +22,8 @@ from typing import Any, TypeVar
 import httpx
 import pytest
 
+from backend.control.operator import HeartbeatThread
+
 ROOT = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
 
@@ -31,6 +33,9 @@ T = TypeVar("T")
 WIDE_WATCHDOGS = {
     "COUNTERSTEER_RIG__SIMULATED_STALE_AFTER_PERIODS": "30",
     "COUNTERSTEER_RIG__SIM_DRIVE_WATCHDOG_PERIODS": "30",
+    # the operator deadman too: the test's heartbeat thread stalls with the machine
+    # (the deadman is tested tick by tick in test_operator_deadman.py)
+    "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "3",
 }
 
 
@@ -102,6 +107,12 @@ class ServedConsole:
         except AssertionError:
             self.kill()
             raise AssertionError(f"server did not start:\n{self.output()}") from None
+        # an operator holds the lease (RUN and IDENTIFY need one), on its own connection
+        self._beat_client = httpx.Client(base_url=self.url, timeout=2.0, headers=self.headers)
+        self.operator = HeartbeatThread(self._beat, 0.1, name="test-operator").start()
+
+    def _beat(self) -> None:
+        self._beat_client.post("/api/operator/heartbeat", json={"holder": "test"})
 
     def _healthy(self) -> bool:
         if self.proc.poll() is not None:
@@ -138,6 +149,8 @@ class ServedConsole:
 
     def stop(self, timeout_s: float = 20.0) -> int:
         """SIGTERM and wait for the exit; returns the exit status (negative: a signal)."""
+        self.operator.stop()
+        self._beat_client.close()
         self.client.close()
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
@@ -155,6 +168,9 @@ class ServedConsole:
 
     def kill(self) -> None:
         """SIGKILL: no handler runs, nothing is flushed or closed by the process."""
+        if hasattr(self, "operator"):
+            self.operator.stop()
+            self._beat_client.close()
         self.client.close()
         if self.proc.poll() is None:
             self.proc.kill()

@@ -57,6 +57,7 @@ def status_dict(console: Console, request_host: str | None = None) -> dict[str, 
         ),
         "recording": active.as_dict() if active else None,
         "drive_state": st.drive_state,
+        "operator": console.operator.view().as_dict(),  # the deadman's lease
         "viser_url": viser,
         "viser_port": console.viser_port,
         "version": __version__,

@@ -1,0 +1,45 @@
+"""The operator deadman's lease: the dashboard and the Python client renew it (RUN and
+IDENTIFY stop with OPERATOR_LOST when it lapses; see backend/control/operator.py)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+from pydantic import Field
+
+from backend.api import schemas as sc
+from backend.api.deps import AUTH, ConsoleDep
+
+router = APIRouter(tags=["commands"])
+
+
+class HeartbeatBody(sc.Body):
+    holder: str = Field(
+        "operator",
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:@-]{0,63}$",
+        description="who holds the lease (shown in the status)",
+        examples=["dashboard"],
+    )
+
+
+class OperatorLeaseView(sc.View):
+    """The lease after this heartbeat (also ``operator`` in GET /api/status)."""
+
+    alive: bool
+    age_s: float | None = Field(description="since the last heartbeat; null: never")
+    timeout_s: float = Field(description="safety.operator_timeout_s: beat well within it")
+    holder: str | None
+    heartbeats: int
+
+
+@router.post(
+    "/api/operator/heartbeat",
+    response_model=OperatorLeaseView,
+    dependencies=AUTH,
+    responses=sc.error_responses(401, 422),
+)
+def heartbeat(console: ConsoleDep, body: HeartbeatBody | None = None) -> dict[str, Any]:
+    """Renew the operator lease: RUN and IDENTIFY need one renewed within
+    ``timeout_s`` (default 0.5 s; beat every ``timeout_s / 4``)."""
+    return console.heartbeat(body.holder if body else "operator").as_dict()
