@@ -61,6 +61,7 @@ def status_dict(
         ),
         "recording": active.as_dict() if active else None,
         "drive_state": st.drive_state,
+        "operator": console.operator.view().as_dict(),  # the deadman's lease
         "viser_url": viser,
         "viser_port": console.viser_port,
         "estop_url": estop,  # the dedicated e-stop listener (README "Safety"), when served

@@ -22,6 +22,7 @@ from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, Estimates, estimators_initial, estimators_step
 from backend.control.faults import Fault, FaultCode
 from backend.control.identification_runs import IdentificationCapture, IdentificationPlan
+from backend.control.operator import OperatorLease
 from backend.control.ring import SampleRing
 from backend.control.telemetry import Mode, TelemetrySample
 from backend.rig.base import DriveStatus, Rig, RigFaultCode, RigMeasurement
@@ -81,6 +82,7 @@ class ControlRuntime:
         *,
         on_identification_done: Callable[[IdentificationCapture], None] | None = None,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        operator: OperatorLease | None = None,
     ) -> None:
         self.settings = settings
         self.rig = rig
@@ -89,8 +91,12 @@ class ControlRuntime:
         if abs(design.dt - self.dt) > 1e-12:
             raise ValueError(f"design dt {design.dt} does not match the loop period {self.dt}")
         self._design = design
+        self.applied: Any = None  # what the console built the running design from (opaque here)
+        self.commands_cancelled = 0  # timed out on the web side: skipped, never applied
         self._clock_ns = clock_ns
         self._on_identification_done = on_identification_done
+        # the deadman of RUN and IDENTIFY (judged every tick, see _check_operator)
+        self.operator = operator or OperatorLease(settings.safety.operator_timeout_s)
         self._commands: queue.SimpleQueue[cmd.Command] = queue.SimpleQueue()
         self._estop_requested = threading.Event()
         self.ring: SampleRing[TelemetrySample] = SampleRing(settings.loop.telemetry_ring_size)
@@ -138,6 +144,11 @@ class ControlRuntime:
     @property
     def design(self) -> ControlDesign:
         return self._design
+
+    def lockstep_clock_ns(self) -> int:
+        """The time base of ticks called without deadlines (``seq · dt``): the operator
+        lease's clock in lockstep, so heartbeats and the deadman need no wall clock."""
+        return round(self._seq * self.dt * 1e9)
 
     def timing_figures(self) -> TimingFigures:
         return self.timing.figures()
@@ -192,6 +203,7 @@ class ControlRuntime:
             self._estop_requested.clear()
             self._enter_estop(t)
         self._drain_commands(t)
+        self._check_operator(t)
 
         # ---- read the rig
         for rig_fault in self.rig.poll_faults():
@@ -329,6 +341,23 @@ class ControlRuntime:
             lateness_s=lateness_s,
             compute_s=self._last_compute_s,
         )
+
+    def _check_operator(self, t: float) -> None:
+        """Deadman: RUN and IDENTIFY stop by the loop's own judgement when the operator's
+        heartbeats stop (IDLE, FAULT and ESTOP need nobody). The motor goes to zero this tick."""
+        if self._mode not in (Mode.RUN, Mode.IDENTIFY) or self.operator.alive():
+            return
+        age = self.operator.age_ns()
+        since = "never" if age is None else f"for {age / 1e9:.3f} s"
+        self._latch(
+            FaultCode.OPERATOR_LOST,
+            f"no operator heartbeat {since} (limit {self.operator.timeout_s:g} s)",
+            t,
+        )
+
+    def _require_operator(self, what: str) -> None:
+        if not self.operator.alive():
+            raise cmd.CommandRefusedError("no_operator", self.operator.refusal(what))
 
     def _check_measurement(self, angle: float, current: float, velocity: float, t: float) -> None:
         sf = self.settings.safety
@@ -472,6 +501,9 @@ class ControlRuntime:
                 c = self._commands.get_nowait()
             except queue.Empty:
                 return
+            if not c.future.set_running_or_notify_cancel():
+                self.commands_cancelled += 1  # the caller gave up (503): never applied late
+                continue
             try:
                 result = self._apply(c, t)
             except cmd.CommandRefusedError as exc:
@@ -495,6 +527,7 @@ class ControlRuntime:
             m = self._last_measurement
             if m is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
+            self._require_operator("arm")
             status = self.rig.drive_status()
             if status is not None and _drive_in_fault(status):
                 raise cmd.CommandRefusedError(
@@ -527,6 +560,8 @@ class ControlRuntime:
             return "speed set"  # the bike state keeps its meaning across speeds
         if isinstance(c, cmd.ApplyDesign):
             self._swap_design(c.design)
+            if c.applied is not None:
+                self.applied = c.applied  # the same step as the design: one truth for reads
             return "applied"
         if isinstance(c, cmd.SetRider):
             setter = getattr(self.rig, "set_rider", None)
@@ -547,6 +582,7 @@ class ControlRuntime:
                 )
             if self._last_measurement is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
+            self._require_operator("identification")
             self._plan = c.plan
             self._capture = IdentificationCapture.for_plan(c.plan)
             self._ident_index = 0
