@@ -41,32 +41,12 @@ class ConsoleError(CountersteerError):
 
 
 def make_rig(settings: Settings, lockstep: bool = False) -> Rig:
-    """The rig named in the settings; stale-frame timeouts follow the loop's watchdog."""
-    from backend.rig.can_rig import CanRigConfig
+    """The rig named in the settings (backend/rig/registry.py). ``lockstep`` is kept for
+    callers of old: the simulated rig is always stepped (by the loop, or by the caller)."""
+    from backend.rig.registry import make_rig as build
 
-    period = 1.0 / settings.loop.rate_hz
-    stale_s = (settings.rig.stale_periods + 0.5) * period
-    if settings.rig.kind == "simulated":
-        from backend.rig.sim_drive import SimDriveConfig
-        from backend.rig.simulated import SimulatedRig
-
-        return SimulatedRig(
-            lockstep=lockstep,
-            drive_config=SimDriveConfig(
-                period_s=period, watchdog_periods=settings.rig.sim_drive_watchdog_periods
-            ),
-            rig_config=CanRigConfig(measurement_timeout_s=stale_s),
-        )
-    from backend.rig.can_rig import CanRig
-
-    return CanRig(
-        CanRigConfig(
-            interface=settings.rig.can_interface,
-            channel=settings.rig.can_channel,
-            bitrate=settings.rig.can_bitrate,
-            measurement_timeout_s=stale_s,
-        )
-    )
+    del lockstep
+    return build(settings)
 
 
 class Console:
@@ -109,6 +89,12 @@ class Console:
             self.parameters, self.gains, self.observer_config, settings.bike.speed_m_s
         )
         self.rig = rig if rig is not None else make_rig(settings, lockstep=lockstep)
+        if lockstep and self.rig.stepper is None:
+            raise ConsoleError(
+                "not_steppable",
+                f"a lockstep console needs a {self.rig.kind} "
+                "rig that can be stepped (capability 'stepping')",
+            )
         self.identification = IdentificationManager(self)
         self.runtime = ControlRuntime(
             settings, self.rig, design, on_identification_done=self.identification.on_capture
@@ -176,9 +162,10 @@ class Console:
     def _run(self, command: cmd.Command) -> Any:
         """Submit a command, wait for the loop to take it, return its result."""
         self.runtime.submit(command)
-        if self.lockstep:  # no threads: run the drive and the loop until the command is taken
+        stepper = self.rig.stepper
+        if self.lockstep and stepper is not None:  # no threads: step drive and loop until taken
             for _ in range(COMMAND_TIMEOUT_PERIODS):
-                self.rig.advance()  # type: ignore[attr-defined]
+                stepper.advance()
                 self.runtime.tick()
                 if command.future.done():
                     break
@@ -280,7 +267,7 @@ class Console:
         return observer_poles(self.runtime.design)
 
     def set_rider(self, profile: RiderProfile) -> RiderProfile:
-        if not hasattr(self.rig, "set_rider"):
+        if self.rig.rider is None:
             raise ConsoleError(
                 "not_simulated", "the virtual rider exists only on the simulated rig"
             )
@@ -289,7 +276,8 @@ class Console:
 
     def inject_fault(self, kind: str, frames: list[str], count: int | None, delay: int) -> None:
         """Simulated rig only: break the drive's side of the bus (fault-injection tests)."""
-        if not hasattr(self.rig, "inject"):
+        injector = self.rig.fault_injector
+        if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
         from backend.rig.codec import FrameName
         from backend.rig.sim_drive import FaultInjection
@@ -303,12 +291,13 @@ class Console:
             )
         except ValueError as exc:
             raise ConsoleError("validation_error", str(exc), 422) from None
-        self.rig.inject(injection)
+        injector.inject(injection)
 
     def clear_faults(self) -> None:
-        if not hasattr(self.rig, "clear_injections"):
+        injector = self.rig.fault_injector
+        if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
-        self.rig.clear_injections()
+        injector.clear_injections()
 
     def apply_parameters(self, params: ParameterSet) -> ParameterSet:
         """Redesign observers for new parameters, keep the gains only if still stable, save."""

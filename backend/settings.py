@@ -6,7 +6,14 @@ import os
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -29,14 +36,40 @@ class LoopSettings(_Section):
     telemetry_ring_size: int = Field(30000, ge=100, le=10_000_000)
 
 
+CanOptionValue = str | int | float | bool
+
+
 class RigSettings(_Section):
-    kind: Literal["simulated", "can"] = "simulated"
+    kind: str = "simulated"  # a name of backend.rig.registry.RIGS
     can_interface: str = "virtual"
     can_channel: str = "countersteer"
     can_bitrate: int = Field(500000, gt=0)
+    # passed to can.Bus, checked against what the interface accepts (backend/rig/bus_options.py)
+    can_options: dict[str, CanOptionValue] = {}
     stale_after_periods: int = Field(3, ge=1, le=100)
     simulated_stale_after_periods: int = Field(25, ge=1, le=100)
     sim_drive_watchdog_periods: int = Field(25, ge=1, le=100)
+    status_stale_after_periods: int = Field(3, ge=1, le=100)  # DriveStatus periods (100 ms)
+    traffic_log: Path | None = None  # raw CAN traffic: .log (candump), .blf or .asc
+    traffic_log_max_bytes: int = Field(50_000_000, ge=4096)  # rotated beyond this size
+
+    @field_validator("kind")
+    @classmethod
+    def _known_kind(cls, kind: str) -> str:
+        from backend.rig.registry import RIGS
+
+        if kind not in RIGS:
+            names = [repr(n) for n in RIGS.names()]
+            known = ", ".join(names[:-1]) + " or " + names[-1] if len(names) > 1 else names[0]
+            raise ValueError(f"unknown rig {kind!r}: input should be {known}")
+        return kind
+
+    @field_validator("traffic_log")
+    @classmethod
+    def _log_suffix(cls, path: Path | None) -> Path | None:
+        if path is not None and path.suffix.lower() not in (".log", ".blf", ".asc"):
+            raise ValueError("traffic_log must end in .log (candump), .blf or .asc")
+        return path
 
     @property
     def stale_periods(self) -> int:
@@ -189,13 +222,19 @@ def _check_variable_names(environ: dict[str, str]) -> None:
         rest = name.removeprefix("COUNTERSTEER_").lower()
         section, sep, key = rest.partition("__")
         model = sections.get(section)
-        ok = bool(sep) and model is not None and key in model.annotation.model_fields  # type: ignore[union-attr]
+        fields = model.annotation.model_fields if model is not None else {}  # type: ignore[union-attr]
+        key, _, sub = key.partition("__")  # a key of a table setting: RIG__CAN_OPTIONS__HOST
+        ok = bool(sep) and key in fields and (not sub or _is_table(fields[key].annotation))
         if not ok:
             field = f"{section}.{key}" if sep else rest
             raise SettingsError(
                 f"{field}: no such setting (${name}; expected COUNTERSTEER_<SECTION>__<KEY>, e.g. "
                 "COUNTERSTEER_RIG__KIND; sections: " + ", ".join(sections) + ")"
             )
+
+
+def _is_table(annotation: object) -> bool:
+    return getattr(annotation, "__origin__", None) is dict
 
 
 def default_settings_file() -> Path:

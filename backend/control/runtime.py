@@ -24,8 +24,7 @@ from backend.control.faults import Fault, FaultCode
 from backend.control.identification_runs import IdentificationCapture, IdentificationPlan
 from backend.control.ring import SampleRing
 from backend.control.telemetry import Mode, TelemetrySample
-from backend.rig.base import DriveStatus, Rig, RigFaultCode, RigMeasurement
-from backend.rig.codec import DriveFaultFlag
+from backend.rig.base import NO_READING, BusState, Rig, RigFaultCode, RigMeasurement, RigReading
 from backend.settings import Settings
 from backend.timing import PeriodicThread, TimingFigures, TimingWindow
 from core import haptic
@@ -47,11 +46,6 @@ _RIG_FAULTS: dict[RigFaultCode, FaultCode] = {
     RigFaultCode.UNKNOWN_FRAME: FaultCode.BUS_RECEIVE,
 }
 HEARTBEAT_PERIOD_S = 0.1
-
-
-def _drive_in_fault(status: DriveStatus) -> bool:
-    """The drive itself failed (not merely at its current limit or after a dropped frame)."""
-    return status.state == "fault" or bool(status.fault_flags & DriveFaultFlag.INTERNAL_ERROR)
 
 
 @dataclass(frozen=True)
@@ -123,6 +117,9 @@ class ControlRuntime:
         self._last_heartbeat_s = -math.inf
         self._last_measurement: RigMeasurement | None = None
         self._last_compute_s = 0.0
+        self._reading: RigReading = NO_READING  # this tick's one drain of the rig
+        # a rig on the simulation's clock is stepped by this loop: a host stall delays it
+        self._stepper = rig.stepper
         self.status = self._snapshot(0.0)
 
     # ----------------------------------------------------------------- web-side API
@@ -168,6 +165,9 @@ class ControlRuntime:
     def _timed_tick(self, deadline_ns: int, lateness_ns: int) -> None:
         start = self._clock_ns()
         try:
+            if self._stepper is not None:  # one drive period per tick, time = simulation time
+                self._stepper.advance()
+                deadline_ns = self._stepper.now_ns()
             self.tick(deadline_ns, lateness_ns / 1e9)
         except Exception as exc:  # never let the loop thread die: fault and keep going safe
             log.exception("control tick raised")
@@ -194,9 +194,10 @@ class ControlRuntime:
         self._drain_commands(t)
 
         # ---- read the rig
-        for rig_fault in self.rig.poll_faults():
+        reading = self._reading = self.rig.read()  # the one drain of the bus this tick
+        for rig_fault in reading.faults:
             self._latch(_RIG_FAULTS[rig_fault.code], f"{rig_fault.code}: {rig_fault.detail}", t)
-        m = self.rig.read_latest()
+        m = reading.measurement
         fresh = m is not None and m.sample_index != self._last_sample_index
         if fresh:
             assert m is not None
@@ -359,29 +360,24 @@ class ControlRuntime:
         code = fault.code
         m = self._last_measurement
         sf = self.settings.safety
-        status = self.rig.drive_status()
-        bus_state = getattr(self.rig, "bus_state", "active")
+        status = self._reading.status
+        bus_state = self._reading.bus_state or BusState.ACTIVE
         new_measurement = m is not None and m.sample_index != self._latch_sample_index
         new_status = status is not None and status.rx_time_ns != self._latch_status_rx_ns
         if code is FaultCode.SENSOR_STALE:
             return not (new_measurement and new_status)
         if code is FaultCode.BUS_OFF:
-            return bus_state == "bus_off" or not (new_measurement and new_status)
+            return bus_state is BusState.BUS_OFF or not (new_measurement and new_status)
         if code is FaultCode.BUS_ERROR_PASSIVE:
-            return bus_state != "active"
+            return bus_state is not BusState.ACTIVE
         if code is FaultCode.STEER_ANGLE_LIMIT:
             return m is None or abs(m.angle_rad) > sf.steer_trip_rad
         if code is FaultCode.OVERCURRENT:
             return m is None or abs(m.current_a) > sf.current_trip_a
         if code is FaultCode.DRIVE_FAULT:  # any flag: the status describes the last 100 ms
-            return (
-                not new_status
-                or status is None
-                or status.fault_flags != 0
-                or (status.state == "fault")
-            )
+            return not new_status or status is None or bool(status.faults) or status.in_fault
         if code is FaultCode.DRIVE_WATCHDOG:
-            return not new_status or status is None or _drive_in_fault(status)
+            return not new_status or status is None or status.in_fault
         return False
 
     def _latch(self, code: FaultCode, reason: str, t: float | None = None) -> None:
@@ -403,7 +399,7 @@ class ControlRuntime:
     def _mark_latch(self) -> None:
         """Remember the data seen at the latch: a reset needs newer data for some faults."""
         m = self._last_measurement
-        status = self.rig.drive_status()
+        status = self._reading.status
         self._latch_sample_index = m.sample_index if m is not None else -1
         self._latch_status_rx_ns = status.rx_time_ns if status is not None else None
 
@@ -495,10 +491,11 @@ class ControlRuntime:
             m = self._last_measurement
             if m is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
-            status = self.rig.drive_status()
-            if status is not None and _drive_in_fault(status):
+            status = self._reading.status
+            if status is not None and status.in_fault:
+                faults = ", ".join(sorted(status.faults)) or "no fault flags"
                 raise cmd.CommandRefusedError(
-                    "drive_fault", f"the drive reports {status.state} (flags {status.fault_flags})"
+                    "drive_fault", f"the drive reports {status.state} ({faults})"
                 )
             self._haptic_state = haptic.haptic_initial(m.angle_rad, self._design.bike)
             self._mode = Mode.RUN
@@ -529,12 +526,12 @@ class ControlRuntime:
             self._swap_design(c.design)
             return "applied"
         if isinstance(c, cmd.SetRider):
-            setter = getattr(self.rig, "set_rider", None)
-            if setter is None:
+            rider = self.rig.rider
+            if rider is None:
                 raise cmd.CommandRefusedError(
                     "not_simulated", "the virtual rider exists only on the simulated rig"
                 )
-            setter(c.profile)
+            rider.set_rider(c.profile)
             return "rider set"
         if isinstance(c, cmd.StartIdentification):
             if self._capture is not None:
@@ -580,7 +577,7 @@ class ControlRuntime:
 
     # ----------------------------------------------------------------- status
     def _snapshot(self, t: float) -> StatusSnapshot:
-        status = self.rig.drive_status()
+        status = self._reading.status
         plan = self._plan
         return StatusSnapshot(
             mode=self._mode,

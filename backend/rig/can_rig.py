@@ -1,20 +1,23 @@
 """The rig over CAN: python-can for the bus, the DBC codec, the console receive checks.
 
-Receiving runs in the caller's thread: :meth:`CanRig.read_latest`, :meth:`CanRig.drive_status`
-and :meth:`CanRig.poll_faults` first drain the bus with ``recv(timeout=0)`` until it is empty
-(bounded per call). There is no receive thread, so there is no thread that could die silently
-(python-can's ``Notifier`` stops for good when a listener raises), no lock between the loop and
-a receiver, and a lockstep test is deterministic. The cost: a frame is timestamped when the loop
-takes it (``rx_time_ns``), at most one loop period after it arrived.
+Receiving runs in the caller's thread: :meth:`CanRig.read` drains the bus ONCE with
+``recv(timeout=0)`` until it is empty (bounded per call) and returns a
+:class:`~backend.rig.base.RigReading`. There is no receive thread, so there is no thread that
+could die silently (python-can's ``Notifier`` stops for good when a listener raises), no lock
+between the loop and a receiver, and a lockstep test is deterministic. The cost: a frame is
+timestamped when the loop takes it (``rx_time_ns``), at most one loop period after it arrived.
 
 Commands are sent by the loop itself, one frame per call, never with ``send_periodic``: the
 kernel's broadcast manager would keep repeating the last command if Python hung, which defeats
 the drive's watchdog.
 
 Raw traffic (both directions) can be recorded with python-can's writers (``.log`` is candump
-format, ``.blf`` Vector binary; ``.asc``/``.csv`` also work): frames go through a queue to a
-writer thread so the control thread does no file I/O. :func:`replay_log` feeds a recorded log
-through the same :class:`~backend.rig.receiver.ConsoleReceiver` the live rig uses.
+format, ``.blf`` Vector binary; ``.asc``/``.csv`` also work), rotated by size if asked, and
+further captures can be opened while running (a recording's ``CAN.log``). Every frame is stamped
+with the rig's clock (the time the receive checks used; epoch-based), so a replay through
+:func:`replay_log` takes exactly the decisions the live rig took, even when the run was on
+simulated time. Frames go through a queue to a writer thread: the control thread does no file
+I/O.
 """
 
 from __future__ import annotations
@@ -31,7 +34,18 @@ from typing import Any
 
 import can
 
-from backend.rig.base import DriveStatus, Rig, RigFault, RigFaultCode, RigMeasurement
+from backend.rig.base import (
+    BusState,
+    DriveStatus,
+    Rig,
+    RigCapability,
+    RigFault,
+    RigFaultCode,
+    RigMeasurement,
+    RigReading,
+    TrafficCapture,
+)
+from backend.rig.bus_options import BusOptionsError, check_options
 from backend.rig.codec import (
     COUNTER_MODULO,
     Codec,
@@ -75,8 +89,9 @@ class CanRigConfig:
     status_timeout_s: float | None = 0.35
     report_unknown_frames: bool = True  # False on a bus shared with other nodes
     log_path: Path | str | None = None  # record raw traffic (.log / .blf / .asc / .csv)
+    log_max_bytes: int | None = None  # rotate the traffic log beyond this size (None: never)
     max_frames_per_drain: int = 1000  # a flooded bus cannot stall one loop tick for long
-    bus_kwargs: dict[str, Any] = field(default_factory=dict)  # extra python-can arguments
+    bus_kwargs: dict[str, Any] = field(default_factory=dict)  # options for can.Bus (checked)
 
     def __post_init__(self) -> None:
         if not self.interface or not str(self.channel):
@@ -87,6 +102,8 @@ class CanRigConfig:
             raise ValueError(f"voltage_limit_v must be positive, got {self.voltage_limit_v!r}")
         if self.max_frames_per_drain < 1:
             raise ValueError("max_frames_per_drain must be at least 1")
+        if self.log_max_bytes is not None and self.log_max_bytes < 4096:
+            raise ValueError(f"log_max_bytes must be at least 4096, got {self.log_max_bytes}")
         if self.log_path is not None and Path(self.log_path).suffix.lower() not in LOG_SUFFIXES:
             raise ValueError(
                 f"log_path must end in one of {', '.join(LOG_SUFFIXES)}, got {self.log_path}"
@@ -105,14 +122,29 @@ class CanRigConfig:
         )
 
 
+def bus_arguments(config: CanRigConfig) -> dict[str, Any]:
+    """The keyword arguments ``can.Bus`` gets for ``config`` (options checked against the
+    interface; raises :class:`RigOpenError` naming a bad one)."""
+    try:
+        options = check_options(config.interface, dict(config.bus_kwargs))
+    except BusOptionsError as exc:
+        raise RigOpenError(f"rig.can_options: {exc}") from None
+    kwargs: dict[str, Any] = {"receive_own_messages": False, **options}
+    if config.interface not in ("virtual", "socketcan", "socketcand", "udp_multicast"):
+        kwargs.setdefault("bitrate", config.bitrate)  # those set no bitrate (`ip link` does)
+    return kwargs
+
+
 def open_bus(config: CanRigConfig) -> can.BusABC:
-    """Open the python-can bus of ``config``; raise :class:`RigOpenError` with the reason."""
-    kwargs: dict[str, Any] = {"receive_own_messages": False, **config.bus_kwargs}
-    if config.interface not in ("virtual", "socketcan"):
-        kwargs.setdefault("bitrate", config.bitrate)  # socketcan: `ip link` sets the bitrate
+    """Open the python-can bus of ``config``; raise :class:`RigOpenError` with the reason.
+
+    python-can's own configuration (``CAN_CONFIG``, ``~/.canrc``, ``can.ini``) is merged by
+    ``can.Bus`` for anything not given here, unless ``ignore_config = true`` is an option.
+    """
+    kwargs = bus_arguments(config)
     try:
         return can.Bus(interface=config.interface, channel=config.channel, **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError, TypeError) as exc:
         raise RigOpenError(
             f"cannot open CAN interface {config.interface!r} channel {config.channel!r}: {exc}"
         ) from exc
@@ -125,13 +157,19 @@ class TrafficLog:
     reaches the control loop.
     """
 
-    def __init__(self, path: Path | str, max_queued: int = 100_000) -> None:
+    def __init__(
+        self, path: Path | str, max_queued: int = 100_000, max_bytes: int | None = None
+    ) -> None:
         self.path = Path(path)
         self.error: str | None = None
         self.written = 0
         self.dropped = 0
         try:
-            self._writer = can.Logger(str(self.path))
+            self._writer: can.Listener = (
+                can.SizedRotatingLogger(str(self.path), max_bytes=max_bytes)
+                if max_bytes
+                else can.Logger(str(self.path))
+            )
         except (OSError, ValueError) as exc:
             raise ValueError(f"{self.path}: cannot open CAN log: {exc}") from exc
         self._queue: queue.Queue[can.Message | None] = queue.Queue(max_queued)
@@ -176,7 +214,7 @@ class TrafficLog:
             log.error("CAN log %s could not be closed: %s", self.path, exc)
 
 
-class CanRig(Rig):
+class CanRig(Rig, TrafficCapture):
     """The rig on a python-can bus, encoded through the DBC.
 
     Parameters
@@ -194,6 +232,7 @@ class CanRig(Rig):
     """
 
     kind = "can"
+    capabilities = frozenset({RigCapability.BUS_STATE, RigCapability.TRAFFIC_LOG})
 
     def __init__(
         self,
@@ -224,7 +263,15 @@ class CanRig(Rig):
             max(-limit, float(signal.minimum if signal.minimum is not None else -limit)),
             min(limit, float(signal.maximum if signal.maximum is not None else limit)),
         )
-        self._traffic_log = TrafficLog(self.config.log_path) if self.config.log_path else None
+        # log stamps: the rig's clock, moved to the epoch so the files read as dates
+        self._epoch_offset_ns = time.time_ns() - clock_ns()
+        self._traffic_log = (
+            TrafficLog(self.config.log_path, max_bytes=self.config.log_max_bytes)
+            if self.config.log_path
+            else None
+        )
+        self._captures: dict[Path, TrafficLog] = {}
+        self._taps: tuple[TrafficLog, ...] = (self._traffic_log,) if self._traffic_log else ()
         try:
             self._bus = bus if bus is not None else open_bus(self.config)
         except RigOpenError:
@@ -233,15 +280,28 @@ class CanRig(Rig):
             raise
 
     # ---- the Rig interface
+    def read(self) -> RigReading:
+        self._drain()
+        return RigReading(
+            measurement=self._receiver.latest,
+            status=self._receiver.status,
+            faults=tuple(self._receiver.drain_faults()),
+            bus_state=self._receiver.bus_state,
+        )
+
+    # ---- one-question helpers for tools and tests (each drains; the loop uses read())
     def read_latest(self) -> RigMeasurement | None:
+        """The newest accepted measurement (faults stay queued for :meth:`poll_faults`)."""
         self._drain()
         return self._receiver.latest
 
     def drive_status(self) -> DriveStatus | None:
+        """The newest drive status (faults stay queued)."""
         self._drain()
         return self._receiver.status
 
     def poll_faults(self) -> list[RigFault]:
+        """Faults detected since the last call (the queue is drained)."""
         self._drain()
         return self._receiver.drain_faults()
 
@@ -281,13 +341,39 @@ class CanRig(Rig):
             self._bus.shutdown()
         except Exception as exc:
             log.warning("CAN bus shutdown failed: %s", exc)
-        if self._traffic_log is not None:
-            self._traffic_log.close()
+        for tap in self._taps:
+            tap.close()
+        self._taps = ()
+
+    # ---- capability TRAFFIC_LOG
+    @property
+    def traffic(self) -> TrafficCapture:
+        return self
+
+    def start_capture(self, path: Path) -> None:
+        path = Path(path)
+        if path.suffix.lower() not in LOG_SUFFIXES:
+            raise ValueError(f"{path}: a CAN log must end in one of {', '.join(LOG_SUFFIXES)}")
+        with self._tx_lock:
+            if path in self._captures:
+                raise ValueError(f"{path}: already capturing")
+            tap = TrafficLog(path)
+            self._captures[path] = tap
+            self._taps = (*self._taps, tap)  # copy on write: the loop iterates without a lock
+
+    def stop_capture(self, path: Path) -> str | None:
+        with self._tx_lock:
+            tap = self._captures.pop(Path(path), None)
+            if tap is None:
+                return None
+            self._taps = tuple(t for t in self._taps if t is not tap)
+        tap.close()
+        return tap.error
 
     # ---- extras
     @property
-    def bus_state(self) -> str:
-        """Controller state seen in error frames: "active", "error_passive" or "bus_off"."""
+    def bus_state(self) -> BusState:
+        """Controller state seen in error frames."""
         return self._receiver.bus_state
 
     @property
@@ -311,7 +397,7 @@ class CanRig(Rig):
         with self._tx_lock:
             counter = self._tx_counter[name]
             msg = self.codec.encode(replace(frame, counter=counter))
-            msg.timestamp = time.time()  # wall clock, as python-can stamps received frames
+            msg.timestamp = self._stamp(self._clock_ns())
             msg.is_rx = False
             msg.channel = self.config.channel
             try:
@@ -321,9 +407,12 @@ class CanRig(Rig):
                 return False
             self._tx_counter[name] = (counter + 1) % COUNTER_MODULO
             self.frames_sent += 1
-        if self._traffic_log is not None:
-            self._traffic_log.put(msg)
+        for tap in self._taps:
+            tap.put(msg)
         return True
+
+    def _stamp(self, now_ns: int) -> float:
+        return (now_ns + self._epoch_offset_ns) / 1e9
 
     def _drain(self) -> None:
         if self._closed or not self._rx_lock.acquire(blocking=False):
@@ -344,8 +433,10 @@ class CanRig(Rig):
             if msg is None:
                 break
             self.frames_received += 1
-            if self._traffic_log is not None:
-                self._traffic_log.put(msg)
+            if self._taps:
+                msg.timestamp = self._stamp(now_ns)  # the time the checks below use
+                for tap in self._taps:
+                    tap.put(msg)
             try:
                 self._receiver.handle(msg, now_ns)
             except Exception as exc:  # a decoder bug must not take the loop down
@@ -361,7 +452,7 @@ class CanRig(Rig):
 class ReplayResult:
     """A recorded log decoded through the console's receive path.
 
-    Times are the log's timestamps in ns (wall clock of the recording).
+    Times are the log's timestamps in ns (the rig's clock of the recording, epoch-based).
     """
 
     measurements: list[RigMeasurement]

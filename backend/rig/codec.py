@@ -26,6 +26,7 @@ from cantools.database.can import Message as DbcMessage
 from cantools.database.namedsignalvalue import NamedSignalValue
 
 from backend.paths import config_dir
+from backend.rig.base import DriveFault
 
 COUNTER_MODULO = 16  # profile 2: 4-bit counter
 
@@ -53,6 +54,25 @@ class DriveFaultFlag(enum.IntFlag):
     COMMAND_RANGE = 0x08  # a command outside the DBC range was dropped
     INTERNAL_ERROR = 0x10  # the drive itself failed (output zero)
     ESTOP_CHECKSUM = 0x20  # an e-stop frame with a bad CRC was received (and still obeyed)
+
+
+# The one place the bits meet the typed faults the loop sees.
+DRIVE_FAULT_OF_FLAG: dict[DriveFaultFlag, DriveFault] = {
+    DriveFaultFlag.OVERCURRENT: DriveFault.OVERCURRENT,
+    DriveFaultFlag.COMMAND_CHECKSUM: DriveFault.COMMAND_CHECKSUM,
+    DriveFaultFlag.COMMAND_COUNTER: DriveFault.COMMAND_COUNTER,
+    DriveFaultFlag.COMMAND_RANGE: DriveFault.COMMAND_RANGE,
+    DriveFaultFlag.INTERNAL_ERROR: DriveFault.INTERNAL_ERROR,
+    DriveFaultFlag.ESTOP_CHECKSUM: DriveFault.ESTOP_CHECKSUM,
+}
+
+
+def drive_faults(flags: int) -> frozenset[DriveFault]:
+    """The typed faults of a ``FaultFlags`` byte (an unknown bit is ``DriveFault.UNKNOWN``)."""
+    out = {fault for bit, fault in DRIVE_FAULT_OF_FLAG.items() if flags & bit}
+    if flags & ~sum(DRIVE_FAULT_OF_FLAG):
+        out.add(DriveFault.UNKNOWN)
+    return frozenset(out)
 
 
 DRIVE_STATES = ("init", "disabled", "enabled", "estop", "watchdog", "fault")

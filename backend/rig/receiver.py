@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import can
 
-from backend.rig.base import DriveStatus, RigFault, RigFaultCode, RigMeasurement
+from backend.rig.base import BusState, DriveStatus, RigFault, RigFaultCode, RigMeasurement
 from backend.rig.codec import (
     CONSOLE_FRAMES,
     COUNTER_MODULO,
@@ -36,6 +36,7 @@ from backend.rig.codec import (
     FrameName,
     MeasurementFrame,
     StatusFrame,
+    drive_faults,
 )
 
 # linux/can/error.h: error class in the identifier, details in the data bytes.
@@ -113,7 +114,7 @@ class ConsoleReceiver:
         self._truth_lookup = truth_lookup
         self.latest: RigMeasurement | None = None
         self.status: DriveStatus | None = None
-        self.bus_state = "active"  # "active" | "error_passive" | "bus_off" (from error frames)
+        self.bus_state = BusState.ACTIVE  # from error frames
         self.bus_error_count = 0  # error frames that raised no fault (corrected by CAN)
         self.dropped_faults = 0
         self._faults: deque[RigFault] = deque()
@@ -253,6 +254,7 @@ class ConsoleReceiver:
             rx_time_ns=now_ns,
             estop_latched=frame.estop_latched,
             applied_voltage_v=frame.applied_voltage_v,
+            faults=drive_faults(frame.fault_flags),
         )
         return self.status
 
@@ -286,12 +288,12 @@ class ConsoleReceiver:
         ctrl = data[1] if cls & CAN_ERR_CRTL else 0
         raised = False
         if cls & CAN_ERR_BUSOFF:
-            self.bus_state = "bus_off"
+            self.bus_state = BusState.BUS_OFF
             self.fault(RigFaultCode.BUS_OFF, "CAN controller is bus-off", now_ns)
             raised = True
         if ctrl & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
-            if self.bus_state != "bus_off":
-                self.bus_state = "error_passive"
+            if self.bus_state is not BusState.BUS_OFF:
+                self.bus_state = BusState.ERROR_PASSIVE
             which = "RX" if ctrl & CAN_ERR_CRTL_RX_PASSIVE else ""
             which += "+TX" if ctrl & CAN_ERR_CRTL_TX_PASSIVE else ""
             self.fault(
@@ -308,7 +310,7 @@ class ConsoleReceiver:
             self.fault(RigFaultCode.SEND_ERROR, "CAN transmit timeout", now_ns)
             raised = True
         if cls & CAN_ERR_RESTARTED or ctrl & CAN_ERR_CRTL_ACTIVE:
-            self.bus_state = "active"  # information only: the fault already raised stays raised
+            self.bus_state = BusState.ACTIVE  # information only: a raised fault stays raised
         if not raised:
             self.bus_error_count += 1  # protocol/ACK/arbitration: CAN retransmits
 

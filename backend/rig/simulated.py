@@ -3,10 +3,13 @@
 Everything the control loop sees goes through the real CAN path (DBC, counters, CRCs,
 plausibility), so a simulated run exercises the code a real rig runs. Two ways to run it:
 
-* threaded (default): a :class:`SimDriveThread` steps the drive at its period in real time;
-* ``lockstep=True``: no threads at all; the caller runs one drive period with :meth:`advance`
-  and the rig's clock is the simulation clock (:meth:`now_ns`), so a test can go
+* ``lockstep=True`` (what ``countersteer serve`` uses): no threads at all; the caller runs one
+  drive period with :meth:`advance` (capability STEPPING) and the rig's clock, with every
+  watchdog and timeout on it, is the simulation clock (:meth:`now_ns`). The control loop steps
+  it once per tick, so a stalled host delays the simulation and never trips it; a test goes
   ``rig.advance(); loop.tick(); rig.advance(); ...`` with no sleeps and reproducible results.
+* threaded (``lockstep=False``): a :class:`SimDriveThread` steps the drive at its period in
+  real time on the wall clock, as a drive on its own would (bench/bench_can.py).
 """
 
 from __future__ import annotations
@@ -19,7 +22,18 @@ from pathlib import Path
 
 import can
 
-from backend.rig.base import DriveStatus, Rig, RigFault, RigMeasurement
+from backend.rig.base import (
+    DriveStatus,
+    FaultInjector,
+    RiderControl,
+    Rig,
+    RigCapability,
+    RigFault,
+    RigMeasurement,
+    RigReading,
+    Stepper,
+    TrafficCapture,
+)
 from backend.rig.can_rig import CanRig, CanRigConfig
 from backend.rig.codec import Codec
 from backend.rig.sim_drive import (
@@ -35,7 +49,7 @@ from core.rig_sim import RigSample, RigSimParams
 _instances = itertools.count()
 
 
-class SimulatedRig(Rig):
+class SimulatedRig(Rig, RiderControl, FaultInjector, Stepper):
     """A simulated handlebar rig behind a virtual CAN bus (see the module docstring).
 
     Parameters
@@ -104,8 +118,38 @@ class SimulatedRig(Rig):
             self.thread = SimDriveThread(self.drive, name=f"sim-drive-{self.channel}")
             self.thread.start()
         self._closed = False
+        caps = {
+            RigCapability.RIDER,
+            RigCapability.FAULT_INJECTION,
+            RigCapability.BUS_STATE,
+            RigCapability.GROUND_TRUTH,
+            RigCapability.TRAFFIC_LOG,
+        }
+        if lockstep:
+            caps.add(RigCapability.STEPPING)
+        self.capabilities = frozenset(caps)
 
     # ---- the Rig interface (the CAN path)
+    def read(self) -> RigReading:
+        return self.can.read()
+
+    @property
+    def rider(self) -> RiderControl:
+        return self
+
+    @property
+    def fault_injector(self) -> FaultInjector:
+        return self
+
+    @property
+    def stepper(self) -> Stepper | None:
+        return self if self.lockstep else None
+
+    @property
+    def traffic(self) -> TrafficCapture:
+        return self.can
+
+    # ---- one-question helpers (each drains; the loop uses read())
     def read_latest(self) -> RigMeasurement | None:
         return self.can.read_latest()
 
