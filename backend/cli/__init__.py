@@ -12,7 +12,16 @@ import sys
 from collections.abc import Sequence
 
 # Order shown in --help.
-SUBCOMMANDS = ("serve", "model", "report", "simulate", "identify", "estimate")
+SUBCOMMANDS = (
+    "serve",
+    "model",
+    "report",
+    "simulate",
+    "identify",
+    "estimate",
+    "drive",
+    "drive-check",
+)
 
 
 class UsageError(Exception):
@@ -31,9 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in SUBCOMMANDS:
         try:
-            module = importlib.import_module(f"backend.cli.{name}")
+            module_name = f"backend.cli.{name.replace('-', '_')}"  # drive-check → drive_check
+            module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            if exc.name == f"backend.cli.{name}":
+            if exc.name == module_name:
                 continue  # subcommand not part of this build
             raise
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)

@@ -149,6 +149,22 @@ class _Active:
     announced: bool = False
 
 
+class DriveDefect(enum.StrEnum):
+    """A rule of docs/can.md broken on purpose, to show what ``countersteer drive-check``
+    reports (each defect breaks exactly the rule of the same name)."""
+
+    CYCLE = "cycle"  # DriveStatus every 20 periods instead of 10
+    CRC = "crc"  # frames protected with data ID 0 instead of the frame's E2EDataID
+    COUNTER = "counter"  # the status counter steps by 2
+    RANGE = "range"  # the current is always sent as "not available" (SNA)
+    INIT = "init"  # power stage reported on before any command
+    SIGN = "sign"  # the current sensor wired backwards (reported current negated)
+    WATCHDOG = "watchdog"  # no command watchdog
+    ENABLE_EDGE = "enable_edge"  # a latch is cleared by DriveEnable=1 alone
+    ESTOP = "estop"  # an e-stop with a bad CRC is ignored, a good one is not latched
+    COMMAND_CHECKS = "command_checks"  # commands with a bad CRC, repeated counter or range used
+
+
 @dataclass(frozen=True)
 class SimDriveConfig:
     """Timing and safety constants of the simulated drive."""
@@ -158,8 +174,13 @@ class SimDriveConfig:
     watchdog_periods: int = 3
     seed: int | None = None  # None: config/handlebar.toml's seed
     initial_angle_rad: float = 0.0
+    # bus_off / error_passive injections as socketcan error frames: only on a private virtual
+    # bus; on a shared bus a drive cannot forge its controller's state, bus_off goes silent
+    controller_error_frames: bool = True
+    defects: frozenset[DriveDefect] = frozenset()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "defects", frozenset(DriveDefect(d) for d in self.defects))
         if not (math.isfinite(self.period_s) and self.period_s > 0.0):
             raise ValueError(f"period_s must be positive, got {self.period_s!r}")
         if self.status_every_periods < 1 or self.watchdog_periods < 1:
@@ -264,6 +285,11 @@ class SimDrive:
         """Add one fault; it acts from the next period on."""
         if not isinstance(injection, FaultInjection):
             raise ValueError(f"expected a FaultInjection, got {type(injection).__name__}")
+        if injection.kind is FaultKind.ERROR_PASSIVE and not self.config.controller_error_frames:
+            raise ValueError(
+                "error_passive needs the private virtual bus: on a real bus only the CAN "
+                "controller reports its error state"
+            )
         with self._lock:
             self._active.append(_Active(injection, injection.count))
 
@@ -315,6 +341,9 @@ class SimDrive:
             return "init"
         return "enabled" if self._enable else "disabled"
 
+    def _defect(self, defect: DriveDefect) -> bool:
+        return defect in self.config.defects
+
     @property
     def output_enabled(self) -> bool:
         """Whether the power stage drives the motor this period."""
@@ -355,7 +384,10 @@ class SimDrive:
         self._release_delayed(bus_off)
         if not bus_off:
             self._publish_measurement(sample, active)
-            if self.period_index % self.config.status_every_periods == 0:
+            every = self.config.status_every_periods * (
+                2 if DriveDefect.CYCLE in self.config.defects else 1
+            )
+            if self.period_index % every == 0:
                 self._publish_status(active)
         return sample
 
@@ -391,12 +423,13 @@ class SimDrive:
                 self._flags |= DriveFaultFlag.COMMAND_RANGE
                 continue
             assert decoded is not None
-            if not decoded.crc_ok:
+            lax = self._defect(DriveDefect.COMMAND_CHECKS)
+            if not decoded.crc_ok and not lax:
                 self._flags |= DriveFaultFlag.COMMAND_CHECKSUM
                 continue
             last = self._counters.rx.get(name)
             self._counters.rx[name] = decoded.counter
-            if last is not None:
+            if last is not None and not lax:
                 delta = (decoded.counter - last) % COUNTER_MODULO
                 if delta != 1:
                     self._flags |= DriveFaultFlag.COMMAND_COUNTER
@@ -409,7 +442,7 @@ class SimDrive:
             assert isinstance(frame, MotorCommandFrame)
             limit = self.codec.message(FrameName.MOTOR_COMMAND).get_signal_by_name("VoltageCommand")
             assert limit.minimum is not None and limit.maximum is not None
-            if not (limit.minimum <= frame.voltage_v <= limit.maximum):
+            if not (limit.minimum <= frame.voltage_v <= limit.maximum) and not lax:
                 self._flags |= DriveFaultFlag.COMMAND_RANGE
                 continue
             got_command = True
@@ -423,8 +456,13 @@ class SimDrive:
             decoded = None
         if decoded is None or not decoded.crc_ok:
             self._flags |= DriveFaultFlag.ESTOP_CHECKSUM
+            if self._defect(DriveDefect.ESTOP):
+                return
         elif isinstance(decoded.frame, EStopFrame) and not decoded.frame.request:
             return  # an intact "no stop" frame: nothing to do
+        if self._defect(DriveDefect.ESTOP):
+            self._enable = False  # stops for this period only: not latched
+            return
         self._latched.add("estop")
         self._rearm_ready = False
         self._enable = False
@@ -439,7 +477,7 @@ class SimDrive:
             if self._latched:
                 self._rearm_ready = True
         elif self._latched:
-            if self._rearm_ready:
+            if self._rearm_ready or self._defect(DriveDefect.ENABLE_EDGE):
                 self._latched.clear()
                 self._rearm_ready = False
                 self._enable = True
@@ -449,7 +487,7 @@ class SimDrive:
             self._internal_error = None  # a simulator error clears with the enable bit low
 
     def _watchdog(self) -> None:
-        if not self._commands_seen or self._got_command:
+        if not self._commands_seen or self._got_command or self._defect(DriveDefect.WATCHDOG):
             return
         self._missed_periods += 1
         if self._missed_periods >= self.config.watchdog_periods and "watchdog" not in self._latched:
@@ -465,6 +503,9 @@ class SimDrive:
         for a in active:
             if a.announced:
                 continue
+            if not self.config.controller_error_frames:
+                a.announced = True  # on a shared bus: bus_off is silence, no forged error frame
+                continue
             if a.injection.kind is FaultKind.BUS_OFF:
                 self._send_raw(_error_frame(CAN_ERR_BUSOFF))
             elif a.injection.kind is FaultKind.ERROR_PASSIVE:
@@ -478,7 +519,10 @@ class SimDrive:
             a.announced = True
 
     def _publish_measurement(self, sample: RigSample, active: list[_Active]) -> None:
-        frame = MeasurementFrame(angle_rad=sample.angle_rad, current_a=sample.current_a)
+        current = -sample.current_a if self._defect(DriveDefect.SIGN) else sample.current_a
+        if self._defect(DriveDefect.RANGE):
+            current = math.nan  # encoded as SNA
+        frame = MeasurementFrame(angle_rad=sample.angle_rad, current_a=current)
         hits = self._hits(FrameName.MEASUREMENT, active)
         if FaultKind.NAN_VALUE in hits:
             frame = replace(frame, angle_rad=math.nan)
@@ -502,7 +546,8 @@ class SimDrive:
             flags |= DriveFaultFlag.INTERNAL_ERROR
         frame = StatusFrame(
             state=state,
-            power_stage_enabled=state == "enabled",
+            power_stage_enabled=state == "enabled"
+            or (state == "init" and self._defect(DriveDefect.INIT)),
             watchdog_tripped="watchdog" in self._latched,
             estop_latched="estop" in self._latched,
             fault_flags=int(flags),
@@ -531,15 +576,23 @@ class SimDrive:
         hits: dict[FaultKind, _Active],
     ) -> can.Message:
         counter = self._counters.tx[name]
+        step = 2 if name is FrameName.STATUS and self._defect(DriveDefect.COUNTER) else 1
         if FaultKind.FREEZE_COUNTER in hits:
             counter = (counter - 1) % COUNTER_MODULO  # repeat the last one sent
         else:
-            self._counters.tx[name] = (counter + 1) % COUNTER_MODULO
-        return self.codec.encode(
+            self._counters.tx[name] = (counter + step) % COUNTER_MODULO
+        msg = self.codec.encode(
             replace(frame, counter=counter),
             strict=False,  # a drive reports what it measures; the console judges it
             corrupt_crc=FaultKind.CORRUPT_CHECKSUM in hits,
         )
+        if self._defect(DriveDefect.CRC):
+            from cantools.autosar.end_to_end import compute_profile2_crc
+
+            data = bytearray(msg.data)
+            data[0] = compute_profile2_crc(bytes(data), 0) or 0
+            msg.data = data
+        return msg
 
     def _transmit(self, msg: can.Message, hits: dict[FaultKind, _Active]) -> None:
         if FaultKind.DROP in hits:
