@@ -114,6 +114,9 @@ class Console:
             settings, self.rig, design, on_identification_done=self.identification.on_capture
         )
         self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
+        bike_source = getattr(self.rig, "set_bike_source", None)
+        if bike_source is not None:  # the simulated balancing rider watches the virtual bike
+            bike_source(self.runtime.bike_view)
         self.viewer: Any = None
         self.viser_port: int | None = None
         self._with_viewer = with_viewer
@@ -211,6 +214,10 @@ class Console:
 
     def reset(self) -> tuple[str, str]:
         return self._mode_command(cmd.Reset())
+
+    def reset_bike(self) -> tuple[str, str]:
+        """Virtual bike upright; a latched fault whose cause is gone is reset too."""
+        return self._mode_command(cmd.ResetBike())
 
     def set_speed(self, speed_m_s: float) -> float:
         b = self.settings.bike

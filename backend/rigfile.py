@@ -19,12 +19,14 @@ never silently falls back to a default.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 from backend.inputerror import InputError, line_of_key, read_toml
 from backend.paths import config_dir
 from core.handlebar import HandlebarParams
+from core.rider import BalanceWeights
 
 _RIG_SCHEMA: dict[str, dict[str, bool]] = {  # section -> key -> required
     "motor": {
@@ -116,6 +118,8 @@ class HandlebarConfig:
     voltage_limit_v: float
     current_limit_a: float
     seed: int
+    steering_lock_rad: float = math.inf  # [simulator] steering_lock_deg
+    balancing_rider: BalanceWeights = field(default_factory=BalanceWeights)  # [balancing_rider]
 
 
 def load_handlebar_toml(path: str | Path | None = None) -> HandlebarConfig:
@@ -146,9 +150,24 @@ def load_handlebar_toml(path: str | Path | None = None) -> HandlebarConfig:
                 path, text, "simulator", "current_limit_a", sim["current_limit_a"]
             ),
             seed=int(sim["seed"]),
+            steering_lock_rad=math.radians(
+                _positive(path, text, "simulator", "steering_lock_deg", sim["steering_lock_deg"])
+            ),
+            balancing_rider=_balance_weights(path, text, data.get("balancing_rider", {})),
         )
     except KeyError as exc:
         raise InputError(path, f"missing key {exc.args[0]!r}") from None
+
+
+def _balance_weights(path: Path, text: str, table: dict[str, Any]) -> BalanceWeights:
+    """``[balancing_rider]``: every key optional (BalanceWeights' documented defaults)."""
+    known = {f.name for f in fields(BalanceWeights)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise InputError(path, f"[balancing_rider]: unknown key {unknown[0]!r}")
+    return BalanceWeights(
+        **{k: _positive(path, text, "balancing_rider", k, v) for k, v in table.items()}
+    )
 
 
 def default_rig_constants() -> RigConstants:

@@ -20,14 +20,42 @@ Kinds
     ``τ_h = -k (θ_h - θ_hold) - c θ̇_h`` from ``start_s`` on (hands off before).
 
 Before ``start_s`` every kind gives 0.
+
+Balancing
+---------
+``balance=True`` adds a rider who keeps the virtual bike up: a steer-torque state feedback
+``τ_b = -K x`` on the Sharp model's eight dynamic states (eq. 1; roll, roll rate, yaw rate,
+steer, tyre forces...), ``K`` the continuous LQR gain at the bike's speed
+(:func:`design_balancing_rider`). The profile's torque is added on top, so the paper's 10 N m
+step becomes a steady turn instead of a fall. The balancing part is computed once per sample
+from the bike state of the previous control tick (a rider watching the bike, 10 ms late) and
+clamped to a human's strength; the simulated rig adds it to the profile
+(:func:`core.rig_sim.rig_step`'s ``offset_nm``).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
 
-__all__ = ["RIDER_KINDS", "RiderProfile", "rider_torque"]
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from core import sharp
+
+__all__ = [
+    "RIDER_KINDS",
+    "BalanceWeights",
+    "BalancingRider",
+    "BikeView",
+    "RiderProfile",
+    "balance_torque",
+    "balancing_closed_loop",
+    "design_balancing_rider",
+    "rider_torque",
+]
 
 RIDER_KINDS = ("hands_off", "step", "sine", "ramp", "blocked")
 
@@ -54,6 +82,8 @@ class RiderProfile:
         ``c`` of the blocking grip [N m s/rad].
     hold_angle_rad : float
         ``θ_hold``, where the hands hold the bar [rad].
+    balance : bool
+        Add the balancing rider (module docstring) on top of the profile.
     """
 
     kind: str
@@ -64,8 +94,11 @@ class RiderProfile:
     stiffness_nm_per_rad: float = 300.0
     damping_nm_s_per_rad: float = 3.0
     hold_angle_rad: float = 0.0
+    balance: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.balance, bool):
+            raise ValueError(f"RiderProfile.balance must be a bool, got {self.balance!r}")
         if self.kind not in RIDER_KINDS:
             raise ValueError(f"unknown rider kind {self.kind!r}; expected one of {RIDER_KINDS}")
         for name in (
@@ -119,3 +152,100 @@ def rider_torque(profile: RiderProfile, t_s: float, theta_rad: float, omega_rad_
         -profile.stiffness_nm_per_rad * (theta_rad - profile.hold_angle_rad)
         - profile.damping_nm_s_per_rad * omega_rad_s
     )
+
+
+# --- The balancing rider ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BalanceWeights:
+    """LQR weights of the balancing rider: each state's tolerated size, Bryson's rule.
+
+    ``Q = diag(1/roll², 1/roll_rate², 1/yaw_rate²)`` on ``φ, φ̇, ψ̇``, ``R = 1/torque²``.
+    Values are assumed (the paper has no rider model): see ``config/handlebar.toml``.
+    """
+
+    roll_rad: float = 0.02
+    roll_rate_rad_s: float = 0.5
+    yaw_rate_rad_s: float = 0.2
+    torque_nm: float = 10.0
+    max_torque_nm: float = 40.0  # a human's strength on the bar: the feedback saturates here
+
+    def __post_init__(self) -> None:
+        for name in ("roll_rad", "roll_rate_rad_s", "yaw_rate_rad_s", "torque_nm", "max_torque_nm"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"BalanceWeights.{name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"BalanceWeights.{name} must be positive, got {value!r}")
+
+
+class BikeView(NamedTuple):
+    """What the balancing rider sees of the virtual bike: the machine, its speed, its state."""
+
+    params: sharp.SharpParams
+    speed_m_s: float
+    state: np.ndarray  # Sharp state [v, δ, φ, Y_r, Y_f, r, δ̇, φ̇, ψ]
+
+
+@dataclass(frozen=True, eq=False)
+class BalancingRider:
+    """``τ_b = -K x[:8]`` (read-only ``gain``, shape (8,)), saturated at ``±max_torque_nm``."""
+
+    speed_m_s: float
+    gain: np.ndarray
+    max_torque_nm: float
+
+
+@lru_cache(maxsize=128)
+def design_balancing_rider(
+    params: sharp.SharpParams, speed_m_s: float, weights: BalanceWeights = BalanceWeights()
+) -> BalancingRider:
+    """LQR state feedback on the continuous Sharp model (eq. 1) at ``speed_m_s``, cached.
+
+    ``ẋ = A x + B τ`` with ``τ = -K x`` minimises ``∫ xᵀQx + Rτ² dt``; one Riccati solve
+    (~1 ms), so a speed change costs one design the first time only.
+    """
+    A, B = sharp.continuous_model(params, float(speed_m_s))
+    n = sharp.N_DYNAMIC
+    A, B = A[:n, :n], B[:n]
+    q = np.zeros(n)
+    q[sharp.PHI] = 1.0 / weights.roll_rad**2
+    q[sharp.PHI_RATE] = 1.0 / weights.roll_rate_rad_s**2
+    q[sharp.YAW_RATE] = 1.0 / weights.yaw_rate_rad_s**2
+    R = np.array([[1.0 / weights.torque_nm**2]])
+    P = solve_continuous_are(A, B, np.diag(q), R)
+    gain = np.linalg.solve(R, B.T @ P)[0]
+    gain.flags.writeable = False
+    return BalancingRider(
+        speed_m_s=float(speed_m_s), gain=gain, max_torque_nm=weights.max_torque_nm
+    )
+
+
+def balance_torque(rider: BalancingRider, bike_x: np.ndarray) -> float:
+    """The balancing rider's torque [N m] for the Sharp state ``bike_x`` (9 or 8 entries)."""
+    tau = -float(rider.gain @ np.asarray(bike_x, dtype=float)[: sharp.N_DYNAMIC])
+    if not math.isfinite(tau):
+        return 0.0
+    return min(max(tau, -rider.max_torque_nm), rider.max_torque_nm)
+
+
+def balancing_closed_loop(
+    params: sharp.SharpParams, rider: BalancingRider, torque_lag_s: float = 0.0
+) -> np.ndarray:
+    """Eigenvalues [1/s] of the bike with the rider's feedback (no saturation).
+
+    ``torque_lag_s > 0`` puts a first-order lag between the rider and the bike: the rider
+    torque reaches the Sharp model through the torque observer (settling ~0.2 s, paper 4.3).
+    """
+    A, B = sharp.continuous_model(params, rider.speed_m_s)
+    n = sharp.N_DYNAMIC
+    A, b = A[:n, :n], B[:n, 0]
+    if torque_lag_s <= 0.0:
+        return np.linalg.eigvals(A - np.outer(b, rider.gain))
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n] = b
+    M[n, :n] = -rider.gain / torque_lag_s
+    M[n, n] = -1.0 / torque_lag_s
+    return np.linalg.eigvals(M)

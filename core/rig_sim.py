@@ -32,6 +32,14 @@ piece, true for time constants ≥ 1 ms against a 0.25 ms step.)
 
 With ``β_s = 0`` no events exist and the simulator is the exact discrete linear model.
 
+Steering lock
+-------------
+A real handlebar has a mechanical end stop at ``±steering_lock_rad`` (inelastic: the bar stops
+dead there). Reaching it is a third event, located by the same bisection; the bar then rests
+against the stop for as long as the net torque ``N_1 k_t i + τ_h`` pushes it outwards or
+inwards by less than ``β_s`` (the stop takes any outward torque; its reaction is counted in
+``friction_torque_nm``). ``inf`` (the default) means no lock.
+
 Drive current limit
 -------------------
 An ideal cycle-by-cycle limiter: over every integration piece the applied voltage is the
@@ -97,6 +105,8 @@ class RigSimParams:
         Drive current limit [A].
     internal_dt_s : float
         Internal step [s]; ``L/R ≈ 1 ms``, so 0.25 ms keeps the held rider torque accurate.
+    steering_lock_rad : float
+        Mechanical end stop at ``±`` this [rad]; ``inf``: none.
     """
 
     plant: HandlebarParams
@@ -106,6 +116,7 @@ class RigSimParams:
     voltage_limit_v: float
     current_limit_a: float
     internal_dt_s: float = 2.5e-4
+    steering_lock_rad: float = math.inf
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, HandlebarParams):
@@ -121,6 +132,9 @@ class RigSimParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be positive and finite, got {value!r}")
+        lock = self.steering_lock_rad
+        if isinstance(lock, bool) or not isinstance(lock, int | float) or not lock > 0.0:
+            raise ValueError(f"steering_lock_rad must be positive (inf: none), got {lock!r}")
         _kernel(self.plant, float(self.internal_dt_s))  # design at configuration time
 
     @property
@@ -176,6 +190,7 @@ class SimulatorConstants(Protocol):
     current_resolution_a: float
     voltage_limit_v: float
     current_limit_a: float
+    steering_lock_rad: float
 
 
 def rig_sim_params_from_config(
@@ -190,6 +205,7 @@ def rig_sim_params_from_config(
         voltage_limit_v=float(cfg.voltage_limit_v),
         current_limit_a=float(cfg.current_limit_a),
         internal_dt_s=float(internal_dt_s),
+        steering_lock_rad=float(cfg.steering_lock_rad),
     )
 
 
@@ -249,6 +265,7 @@ def rig_step(
     rider: RiderProfile,
     dt: float,
     rng: np.random.Generator,
+    offset_nm: float = 0.0,
 ) -> tuple[RigSimState, RigSample]:
     """Advance the rig by one sample ``dt`` with ``voltage_v`` held; return state and sample.
 
@@ -266,6 +283,9 @@ def rig_step(
         Sample length [s].
     rng : numpy.random.Generator
         Source of the current-sensor noise (one normal draw per sample).
+    offset_nm : float
+        Rider torque added to the profile's, held over the sample (the balancing rider,
+        :func:`core.rider.balance_torque`) [N m].
 
     Returns
     -------
@@ -284,6 +304,9 @@ def rig_step(
         raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
     if not isinstance(rider, RiderProfile):
         raise ValueError(f"rider must be a RiderProfile, got {type(rider).__name__}")
+    offset_nm = float(offset_nm)
+    if not math.isfinite(offset_nm):
+        raise ValueError(f"offset_nm must be finite, got {offset_nm!r}")
     plant = p.plant
     n, kern = _kernel_for(plant, p.internal_dt_s, float(dt))
     h = kern.h
@@ -303,6 +326,7 @@ def rig_step(
     vmax = p.voltage_limit_v
     imax = p.current_limit_a
     u_cmd = min(max(voltage_v, -vmax), vmax)
+    lock = p.steering_lock_rad
     slip_tab, stuck_tab = kern.slip, kern.stuck
     full = 1 << BISECTION_LEVELS
 
@@ -312,16 +336,18 @@ def rig_step(
     rider_int = friction_int = voltage_int = 0.0
     tau_h = 0.0
     for k in range(n):
-        tau_h = rider_torque(rider, t0 + k * h, theta, omega)
+        tau_h = rider_torque(rider, t0 + k * h, theta, omega) + offset_nm
         remaining = full
         level = BISECTION_LEVELS
         searching = False
         while remaining > 0:
             j = min(level, remaining.bit_length() - 1)
             ticks = 1 << j
+            # against the end stop: +1 / -1, else 0 (the stop takes any outward torque)
+            side = (1.0 if theta > 0.0 else -1.0) if abs(theta) >= lock else 0.0
             if omega == 0.0:
                 net = nkt * i + tau_h
-                stuck = beta_s > 0.0 and abs(net) <= beta_s
+                stuck = _held(net, side, beta_s)
                 direction = 1.0 if net >= 0.0 else -1.0
             else:
                 stuck = False
@@ -334,7 +360,7 @@ def rig_step(
                 u = min(max(min(max(u_cmd, lo), hi), -vmax), vmax)
                 i_ss = u / R
                 i_new = e * i + one_minus_e * i_ss
-                event = abs(nkt * i_new + tau_h) > beta_s  # break-away inside this piece
+                event = not _held(nkt * i_new + tau_h, side, beta_s)  # break-away in this piece
                 if not event or j == 0:
                     friction_int += (nkt * (i_ss + (i - i_ss) * m) + tau_h) * ticks
                     i = i_new
@@ -348,9 +374,14 @@ def rig_step(
                 hi = (imax - i_free) / b11
                 u = min(max(min(max(u_cmd, lo), hi), -vmax), vmax)
                 omega_new = a00 * omega + a01 * i + b00 * tau_h + b01 * u + b02 * tau_sp
-                event = beta_s > 0.0 and omega_new * direction <= 0.0  # velocity zero inside
+                theta_new = theta + a20 * omega + a21 * i + b20 * tau_h + b21 * u + b22 * tau_sp
+                event = (beta_s > 0.0 and omega_new * direction <= 0.0) or (  # velocity zero
+                    abs(theta_new) > lock and theta_new * direction > 0.0  # reaches the stop
+                )
                 if not event or j == 0:
-                    theta += a20 * omega + a21 * i + b20 * tau_h + b21 * u + b22 * tau_sp
+                    if abs(theta_new) > lock and theta_new * direction > 0.0:
+                        theta_new = math.copysign(lock, theta_new)  # the stop: dead, inelastic
+                    theta = theta_new
                     i = i_free + b11 * u
                     omega = 0.0 if event else omega_new
                     friction_int += tau_sp * ticks
@@ -370,7 +401,8 @@ def rig_step(
                     searching = False
                     level = BISECTION_LEVELS
 
-    stuck_end = omega == 0.0 and abs(nkt * i + tau_h) <= beta_s
+    side = (1.0 if theta > 0.0 else -1.0) if abs(theta) >= lock else 0.0
+    stuck_end = omega == 0.0 and _held(nkt * i + tau_h, side, beta_s)
     t1 = t0 + dt
     q = 2.0 * math.pi / p.encoder_counts_per_rev
     noisy = i + p.current_noise_std_a * float(rng.standard_normal())
@@ -390,6 +422,18 @@ def rig_step(
     )
     state = RigSimState(time_s=t1, theta_rad=theta, omega_rad_s=omega, current_a=i, stuck=stuck_end)
     return state, sample
+
+
+def _held(net_nm: float, side: float, beta_s: float) -> bool:
+    """At rest, does the bar stay put under the net torque ``net_nm``?
+
+    Free (``side = 0``): while static friction can cancel it, ``|net| ≤ β_s``. Against the
+    end stop at ``side = ±1``: the stop takes any outward torque, friction up to ``β_s``
+    inwards, i.e. ``side · net ≥ -β_s``.
+    """
+    if side == 0.0:
+        return beta_s > 0.0 and abs(net_nm) <= beta_s
+    return side * net_nm >= -beta_s
 
 
 _SAMPLE_FIELDS = (

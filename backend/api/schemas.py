@@ -90,6 +90,8 @@ class RiderBody(Body):
     # The simulated hand must stay resolvable by the simulator's 0.25 ms internal step.
     stiffness_nm_per_rad: float = Field(300.0, ge=0.0, le=5000.0, allow_inf_nan=False)
     damping_nm_s_per_rad: float = Field(3.0, ge=0.0, le=50.0, allow_inf_nan=False)
+    # A virtual rider who keeps the bike up (LQR on the Sharp model), the profile on top.
+    balance: bool = False
 
 
 class IdentificationRequest(Body):

@@ -42,6 +42,12 @@ class Reset(Command):
 
 
 @dataclass
+class ResetBike(Command):
+    """Virtual bike upright and straight; a latched FAULT/ESTOP is reset too if its cause is
+    gone (refused, nothing changed, if it is not)."""
+
+
+@dataclass
 class SetSpeed(Command):
     speed_m_s: float
     bike_model: Any  # core.sharp.DiscreteSharp, discretized by the caller

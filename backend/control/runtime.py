@@ -29,6 +29,7 @@ from backend.rig.codec import DriveFaultFlag
 from backend.settings import Settings
 from backend.timing import PeriodicThread, TimingFigures, TimingWindow
 from core import haptic
+from core.rider import BikeView
 
 log = logging.getLogger(__name__)
 
@@ -138,6 +139,12 @@ class ControlRuntime:
     @property
     def design(self) -> ControlDesign:
         return self._design
+
+    def bike_view(self) -> BikeView | None:
+        """The virtual bike (model, speed, state) while it runs (RUN), else None. Any thread:
+        two reference reads of immutable values; the simulated balancing rider watches this."""
+        hs, bike = self._haptic_state, self._design.bike
+        return None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x)
 
     def timing_figures(self) -> TimingFigures:
         return self.timing.figures()
@@ -509,18 +516,20 @@ class ControlRuntime:
                 self._mode = Mode.IDLE
                 self._haptic_state = None
             return "disarmed"
+        if isinstance(c, cmd.ResetBike):
+            if mode in (Mode.FAULT, Mode.ESTOP):
+                self._reset_latch()
+                return "reset: bike upright, IDLE"
+            if mode is Mode.RUN and self._last_measurement is not None:
+                # upright and straight again; the reference blends from the bar's angle
+                self._haptic_state = haptic.haptic_initial(
+                    self._last_measurement.angle_rad, self._design.bike
+                )
+            return "bike upright"
         if isinstance(c, cmd.Reset):
             if mode not in (Mode.FAULT, Mode.ESTOP):
                 return "nothing to reset"
-            assert self._fault is not None
-            for held in (self._fault, self._underlying_fault):
-                if held is not None and self._condition_holds(held):
-                    raise cmd.CommandRefusedError(
-                        "cause_present", f"{held.code} still holds: {held.remedy}"
-                    )
-            self._fault = None
-            self._underlying_fault = None
-            self._mode = Mode.IDLE
+            self._reset_latch()
             return "reset"
         if isinstance(c, cmd.SetSpeed):
             self._design = replace(self._design, bike=c.bike_model)
@@ -559,6 +568,18 @@ class ControlRuntime:
             self._mode = Mode.IDLE
             return "aborted"
         raise TypeError(f"unknown command {c!r}")
+
+    def _reset_latch(self) -> None:
+        """FAULT/ESTOP → IDLE, refused (nothing changed) while a latched cause still holds."""
+        assert self._fault is not None
+        for held in (self._fault, self._underlying_fault):
+            if held is not None and self._condition_holds(held):
+                raise cmd.CommandRefusedError(
+                    "cause_present", f"{held.code} still holds: {held.remedy}"
+                )
+        self._fault = None
+        self._underlying_fault = None
+        self._mode = Mode.IDLE
 
     def _swap_design(self, new: ControlDesign) -> None:
         """Bumpless: estimators restart from the current measurement and torque estimate, the

@@ -29,6 +29,7 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import can
@@ -56,7 +57,7 @@ from backend.rig.receiver import (
 )
 from backend.rigfile import default_plant, load_handlebar_toml
 from backend.timing import PeriodicThread, TimingWindow
-from core.rider import RiderProfile
+from core.rider import BikeView, RiderProfile, balance_torque, design_balancing_rider
 from core.rig_sim import (
     RigSample,
     RigSimParams,
@@ -217,6 +218,9 @@ class SimDrive:
         self._rng = np.random.default_rng(seed)
         self._state: RigSimState = rig_initial_state(self.config.initial_angle_rad)
         self._rider = rider or RiderProfile(kind="hands_off")
+        # The balancing rider (RiderProfile.balance) watches the virtual bike through this.
+        self._bike_source: Callable[[], BikeView | None] | None = None
+        self.balance_weights = load_handlebar_toml().balancing_rider
         self.period_index = 0
         self.last_sample: RigSample | None = None
         self._counters = _Counters()
@@ -259,6 +263,20 @@ class SimDrive:
     def rider(self) -> RiderProfile:
         """The current rider profile (``start_s`` in simulation time)."""
         return self._rider
+
+    def set_bike_source(self, source: Callable[[], BikeView | None] | None) -> None:
+        """Where the balancing rider sees the virtual bike (None or a None view: no bike)."""
+        self._bike_source = source
+
+    def _balance_torque(self) -> float:
+        """The balancing rider's torque for this period (0 without a bike to balance)."""
+        if not self._rider.balance or self._bike_source is None:
+            return 0.0
+        view = self._bike_source()
+        if view is None:
+            return 0.0
+        rider = design_balancing_rider(view.params, view.speed_m_s, self.balance_weights)
+        return balance_torque(rider, view.state)
 
     def inject(self, injection: FaultInjection) -> None:
         """Add one fault; it acts from the next period on."""
@@ -337,7 +355,8 @@ class SimDrive:
         dt = self.config.period_s
         try:
             self._state, sample = rig_step(
-                self.params, self._state, voltage, self._rider, dt, self._rng
+                self.params, self._state, voltage, self._rider, dt, self._rng,
+                offset_nm=self._balance_torque(),
             )
         except Exception as exc:  # a simulator failure is a drive fault, not a dead drive
             self.step_errors += 1

@@ -14,6 +14,7 @@ from __future__ import annotations
 import itertools
 import math
 import uuid
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from backend.rig.sim_drive import (
     SimDriveThread,
     default_sim_params,
 )
-from core.rider import RiderProfile
+from core.rider import BikeView, RiderProfile
 from core.rig_sim import RigSample, RigSimParams
 
 _instances = itertools.count()
@@ -163,6 +164,10 @@ class SimulatedRig(Rig):
     def set_rider(self, profile: RiderProfile) -> None:
         """Switch the virtual rider now (``start_s`` counts from now; "blocked" holds here)."""
         self.drive.set_rider(profile)
+
+    def set_bike_source(self, source: Callable[[], BikeView | None] | None) -> None:
+        """Where the balancing virtual rider sees the virtual bike (the console's loop)."""
+        self.drive.set_bike_source(source)
 
     def inject(self, injection: FaultInjection) -> None:
         """Inject a fault into the drive's side of the bus (thread-safe)."""
