@@ -18,6 +18,7 @@ import numpy as np
 from backend import __version__
 from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, ObserverConfig, build_design, observer_poles
+from backend.control.events import EventLog
 from backend.control.identification_manager import IdentificationManager
 from backend.control.parameters import ParameterSet, ParameterStore, table1
 from backend.control.recorder import Recorder
@@ -110,8 +111,13 @@ class Console:
         )
         self.rig = rig if rig is not None else make_rig(settings, lockstep=lockstep)
         self.identification = IdentificationManager(self)
+        self.events = EventLog(self.data_dir)
         self.runtime = ControlRuntime(
-            settings, self.rig, design, on_identification_done=self.identification.on_capture
+            settings,
+            self.rig,
+            design,
+            on_identification_done=self.identification.on_capture,
+            events=self.events,
         )
         self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
         bike_source = getattr(self.rig, "set_bike_source", None)
@@ -143,6 +149,7 @@ class Console:
         gc.collect()
         gc.freeze()
         if not self.lockstep:
+            self.events.start()
             self.runtime.start()
 
     def stop(self) -> None:
@@ -156,6 +163,7 @@ class Console:
                 self.viewer.stop()
                 self.viewer = None
             self.rig.close()
+            self.events.stop()  # after the loop: its last events reach the file
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -194,6 +202,10 @@ class Console:
                 "loop_not_responding", "the control loop did not answer", 503
             ) from None
 
+    def _event(self, event_kind: str, text: str, /, **data: Any) -> None:
+        """An event of an operation done from the web/CLI side, at the loop's current time."""
+        self.events.append(event_kind, text, self.runtime.status.time_s, **data)
+
     def latest(self) -> TelemetrySample | None:
         return self.runtime.ring.latest()
 
@@ -229,6 +241,7 @@ class Console:
             )
         model = sharp.discretize(self.sharp_params, float(speed_m_s), self.dt)
         self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
+        self._event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
         return float(speed_m_s)
 
     def check_gains(self, gains: pid.PidGains) -> list[complex]:
@@ -261,6 +274,11 @@ class Console:
         design = replace(self.runtime.design, pid=new)
         self._run(cmd.ApplyDesign(design=design))
         self.gains = new
+        self._event(
+            "gains",
+            "gains " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()),
+            **{k: float(v) for k, v in changes.items()},
+        )
         return new
 
     def set_observer(self, config: ObserverConfig) -> ObserverConfig:
@@ -271,6 +289,7 @@ class Console:
             # only the active kind changes: both observers already run, nothing restarts
             self._run(cmd.ApplyDesign(design=replace(current, observer_kind=config.kind)))
             self.observer_config = config
+            self._event("observer", f"observer {config.kind}", **config.as_dict())
             return config
         try:
             design = self._design(
@@ -281,6 +300,11 @@ class Console:
         design = replace(design, bike=self.runtime.design.bike)
         self._run(cmd.ApplyDesign(design=design))
         self.observer_config = config
+        self._event(
+            "observer",
+            f"observer {config.kind} redesigned (settling {config.settling_time_s:g} s)",
+            **config.as_dict(),
+        )
         return config
 
     def observer_poles(self) -> list[complex]:
@@ -292,6 +316,14 @@ class Console:
                 "not_simulated", "the virtual rider exists only on the simulated rig"
             )
         self._run(cmd.SetRider(profile=profile))
+        self._event(
+            "rider",
+            f"rider {profile.kind} {profile.torque_nm:g} N m"
+            + (" + balancing" if profile.balance else ""),
+            profile=profile.kind,
+            torque_nm=profile.torque_nm,
+            balance=profile.balance,
+        )
         return profile
 
     def inject_fault(self, kind: str, frames: list[str], count: int | None, delay: int) -> None:
@@ -338,6 +370,12 @@ class Console:
         self._run(cmd.ApplyDesign(design=design, parameters=params))
         self.param_store.save(params)
         self.parameters = params
+        self._event(
+            "parameters",
+            f"parameters J_eq = {params.inertia_kg_m2:.4g}, "
+            f"β'_eq = {params.viscous_nm_s_per_rad:.4g}, β_s = {params.coulomb_nm:.4g}",
+            **params.as_dict(),
+        )
         return params
 
     def sidecar(self) -> dict[str, Any]:

@@ -20,6 +20,7 @@ from typing import Any
 
 from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, Estimates, estimators_initial, estimators_step
+from backend.control.events import EventLog
 from backend.control.faults import Fault, FaultCode
 from backend.control.identification_runs import IdentificationCapture, IdentificationPlan
 from backend.control.ring import SampleRing
@@ -82,6 +83,7 @@ class ControlRuntime:
         *,
         on_identification_done: Callable[[IdentificationCapture], None] | None = None,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        events: EventLog | None = None,
     ) -> None:
         self.settings = settings
         self.rig = rig
@@ -92,6 +94,8 @@ class ControlRuntime:
         self._design = design
         self._clock_ns = clock_ns
         self._on_identification_done = on_identification_done
+        # appends only (lock-free, no I/O): a writer thread of the EventLog does the files
+        self.events = events if events is not None else EventLog(None)
         self._commands: queue.SimpleQueue[cmd.Command] = queue.SimpleQueue()
         self._estop_requested = threading.Event()
         self.ring: SampleRing[TelemetrySample] = SampleRing(settings.loop.telemetry_ring_size)
@@ -406,6 +410,9 @@ class ControlRuntime:
         self.fault_history.append(fault)
         self._mode = Mode.FAULT
         self._haptic_state = None
+        self.events.append(
+            "fault", f"{code.value}: {reason}", t, code=code.value, mode_before=fault.mode_before
+        )
 
     def _mark_latch(self) -> None:
         """Remember the data seen at the latch: a reset needs newer data for some faults."""
@@ -436,6 +443,7 @@ class ControlRuntime:
         self._mode = Mode.ESTOP
         self._haptic_state = None
         self.rig.send_estop()
+        self.events.append("estop", f"E-STOP (was {fault.mode_before})", t)
 
     # ----------------------------------------------------------------- identification
     def _identification_tick(self, t: float, angle: float, current: float) -> tuple[float, bool]:
@@ -455,6 +463,11 @@ class ControlRuntime:
 
     def _finish_identification(self) -> None:
         cap = self._capture
+        if cap is not None:
+            self.events.append(
+                "identification_end", f"identification {cap.run_id}: excitation done",
+                self.status.time_s, run_id=cap.run_id, outcome="done",
+            )
         self._plan = None
         self._capture = None
         self._mode = Mode.IDLE
@@ -467,6 +480,10 @@ class ControlRuntime:
         if self._capture is not None:
             self._capture.aborted = why
             cap = self._capture
+            self.events.append(
+                "identification_end", f"identification {cap.run_id} aborted: {why}",
+                self.status.time_s, run_id=cap.run_id, outcome="aborted",
+            )
             self._plan = None
             self._capture = None
             if self._on_identification_done is not None:
@@ -509,27 +526,31 @@ class ControlRuntime:
                 )
             self._haptic_state = haptic.haptic_initial(m.angle_rad, self._design.bike)
             self._mode = Mode.RUN
+            self.events.append("arm", "armed: IDLE → RUN", t)
             return "armed"
         if isinstance(c, cmd.Disarm):
             if mode in (Mode.RUN, Mode.IDENTIFY):
                 self._abort_identification("disarmed")
                 self._mode = Mode.IDLE
                 self._haptic_state = None
+                self.events.append("disarm", f"disarmed: {mode.value} → IDLE", t)
             return "disarmed"
         if isinstance(c, cmd.ResetBike):
             if mode in (Mode.FAULT, Mode.ESTOP):
-                self._reset_latch()
+                self._reset_latch(t)
+                self.events.append("bike_reset", "bike upright", t)
                 return "reset: bike upright, IDLE"
             if mode is Mode.RUN and self._last_measurement is not None:
                 # upright and straight again; the reference blends from the bar's angle
                 self._haptic_state = haptic.haptic_initial(
                     self._last_measurement.angle_rad, self._design.bike
                 )
+            self.events.append("bike_reset", "bike upright", t)
             return "bike upright"
         if isinstance(c, cmd.Reset):
             if mode not in (Mode.FAULT, Mode.ESTOP):
                 return "nothing to reset"
-            self._reset_latch()
+            self._reset_latch(t)
             return "reset"
         if isinstance(c, cmd.SetSpeed):
             self._design = replace(self._design, bike=c.bike_model)
@@ -560,6 +581,10 @@ class ControlRuntime:
             self._capture = IdentificationCapture.for_plan(c.plan)
             self._ident_index = 0
             self._mode = Mode.IDENTIFY
+            self.events.append(
+                "identification_start", f"identification {c.plan.run_id} started", t,
+                run_id=c.plan.run_id,
+            )
             return "started"
         if isinstance(c, cmd.AbortIdentification):
             if self._capture is None or self._capture.run_id != c.run_id:
@@ -569,7 +594,7 @@ class ControlRuntime:
             return "aborted"
         raise TypeError(f"unknown command {c!r}")
 
-    def _reset_latch(self) -> None:
+    def _reset_latch(self, t: float) -> None:
         """FAULT/ESTOP → IDLE, refused (nothing changed) while a latched cause still holds."""
         assert self._fault is not None
         for held in (self._fault, self._underlying_fault):
@@ -577,6 +602,7 @@ class ControlRuntime:
                 raise cmd.CommandRefusedError(
                     "cause_present", f"{held.code} still holds: {held.remedy}"
                 )
+        self.events.append("reset", f"reset: {self._fault.code.value} cleared → IDLE", t)
         self._fault = None
         self._underlying_fault = None
         self._mode = Mode.IDLE
