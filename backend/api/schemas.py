@@ -318,6 +318,22 @@ class Speed(View):
     speed_m_s: float
 
 
+class Event(View):
+    seq: int
+    time_s: float = Field(description="control time, the plots' time axis [s]")
+    wall_time_s: float = Field(description="Unix time [s]")
+    kind: str = Field(examples=["fault"])
+    text: str = Field(examples=["SENSOR_STALE: no new measurement for 26 periods (0.260 s)"])
+    data: dict[str, Any] | None = None
+
+
+class Events(View):
+    events: list[Event]
+    head_seq: int
+    write_errors: int = Field(description="failed writes of events.jsonl (retried)")
+    last_write_error: str | None
+
+
 class SimFaultInjected(View):
     ok: bool = True
     injected: SimFaultBody

@@ -60,6 +60,11 @@ def status_dict(console: Console, request_host: str | None = None) -> dict[str, 
         "viser_url": viser,
         "viser_port": console.viser_port,
         "version": __version__,
+        "events": {
+            "head_seq": console.events.head_seq,
+            "write_errors": console.events.write_errors,
+            "last_write_error": console.events.last_write_error,
+        },
     }
 
 

@@ -99,6 +99,7 @@ class EventLog:
         self.write_errors = 0
         self.last_write_error: str | None = None
         self.written = 0
+        self._newest = -1
         self._unwritten: list[Event] = []  # the writer's own: retried on the next flush
 
     # ------------------------------------------------------------------ any thread
@@ -109,18 +110,21 @@ class EventLog:
         event = Event(next(self._seq), float(time_s), time.time(), kind, text, data)
         self._ring.append(event)
         self._pending.append(event)
+        self._newest = max(self._newest, event.seq)  # a racing append is re-read next time
         return event
 
     def since(self, seq: int = -1, limit: int | None = None) -> list[Event]:
         """Events with ``seq`` above the given one, oldest first (at most ``limit``, newest)."""
+        if seq >= self._newest:
+            return []  # the common case of a poll: nothing new, no copy
         # tuple(deque) runs in C under the GIL: a consistent copy while others append
         out = sorted((e for e in tuple(self._ring) if e.seq > seq), key=lambda e: e.seq)
         return out if limit is None else out[-limit:] if limit > 0 else []
 
     @property
     def head_seq(self) -> int:
-        ring = tuple(self._ring)
-        return max((e.seq for e in ring), default=-1)
+        """The newest event's seq (-1 before the first)."""
+        return self._newest
 
     # ------------------------------------------------------------------ the writer
     def start(self) -> None:

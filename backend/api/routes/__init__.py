@@ -3,6 +3,7 @@
 from backend.api.routes import (
     commands,
     control,
+    events,
     identification,
     parameters,
     recordings,
@@ -20,6 +21,7 @@ ROUTERS = (
     identification.router,
     parameters.router,
     recordings.router,
+    events.router,
 )
 
 __all__ = ["ROUTERS"]

@@ -45,6 +45,15 @@ def reset(console: ConsoleDep) -> dict[str, Any]:
     return _result(console.reset())
 
 
+@router.post(
+    "/api/bike/reset", response_model=sc.CommandResult, dependencies=AUTH, responses=_REFUSALS
+)
+def reset_bike(console: ConsoleDep) -> dict[str, Any]:
+    """Virtual bike upright and straight; a latched FAULT/ESTOP whose cause is gone is reset
+    too (→ IDLE); refused (409 cause_present, nothing changed) while the cause holds."""
+    return _result(console.reset_bike())
+
+
 @router.put(
     "/api/speed",
     response_model=sc.Speed,

@@ -16,6 +16,7 @@ router = APIRouter(tags=["telemetry"])
 
 STREAM_PERIOD_S = 0.04  # 25 batches a second
 STATUS_EVERY = 12  # a status message every ~0.5 s on the stream
+EVENTS_AT_CONNECT = 200  # the newest events a new client gets first (markers on its plots)
 
 
 @router.get("/api/telemetry", response_model=sc.Telemetry, responses=sc.error_responses(422))
@@ -41,7 +42,8 @@ def telemetry(
 async def stream(
     ws: WebSocket, console: ConsoleDep, decimation: int = 1, since: int | None = None
 ) -> None:
-    """Push samples (every ``decimation``-th seq) with their sequence numbers, and status."""
+    """Push samples (every ``decimation``-th seq) with their sequence numbers, status, and
+    events (the newest ones at connect, then each new one)."""
     if decimation < 1 or decimation > 1000:
         await ws.close(code=1008, reason="decimation must be within 1..1000")
         return
@@ -50,9 +52,15 @@ async def stream(
     state.stream_clients += 1
     ring = console.runtime.ring
     last = ring.head_seq if since is None else since
+    events = console.events
+    last_event = -1
     n = 0
     try:
         while True:
+            new_events = events.since(last_event, None if n else EVENTS_AT_CONNECT)
+            if new_events:
+                last_event = new_events[-1].seq
+                await ws.send_json({"type": "events", "events": [e.as_dict() for e in new_events]})
             read = ring.read_since(last, 5000)
             if read.samples:
                 last = read.samples[-1].seq
