@@ -1,7 +1,7 @@
 // Countersteer operator dashboard: wires the stream, the status bar, the plots and the panels.
 // Plain ES modules, no framework, no bundler; uPlot is served from /vendor/uplot/.
 
-import { getToken, setToken } from "./api.js";
+import { get, getToken, setToken } from "./api.js";
 import { LivePlots } from "./plots.js";
 import { GainsPanel } from "./panels/gains.js";
 import { IdentificationPanel } from "./panels/identification.js";
@@ -14,6 +14,8 @@ import { StatusBar, toast } from "./status.js";
 import { Stream } from "./stream.js";
 
 const $ = (id) => document.getElementById(id);
+const DECIMATION = 2;
+const BACKFILL_MAX_S = 60; // on load, the plots start with the last window (up to this much)
 
 const plots = new LivePlots($("plots"), { windowS: Number($("window").value) });
 const panels = {
@@ -22,9 +24,9 @@ const panels = {
   gains: new GainsPanel($("panel-gains")),
   observer: new ObserverPanel($("panel-observer")),
   parameters: new ParametersPanel($("panel-parameters")),
-  recordings: new RecordingsPanel($("panel-recordings")),
   viewer: new ViewerPanel($("panel-viewer")),
 };
+panels.recordings = new RecordingsPanel($("panel-recordings"), { onOpen: (name, samples) => openReplay(name, samples) });
 panels.identification = new IdentificationPanel($("panel-identification"), {
   onApplied: () => panels.parameters.load(),
 });
@@ -42,8 +44,12 @@ async function loadForms() {
 
 let statusCount = 0;
 const stream = new Stream({
-  decimation: 2,
-  onSamples: (samples, info) => plots.push(samples, info),
+  decimation: DECIMATION,
+  onSamples: (samples, info) => {
+    plots.push(samples, info);
+    statusBar.fromSample(samples[samples.length - 1]);
+  },
+  onEvents: (events) => plots.addEvents(events),
   onStatus: (status) => {
     statusBar.update(status);
     panels.speed.update(status);
@@ -60,10 +66,12 @@ const stream = new Stream({
     loadForms();
   },
   onConnection: (up) => {
+    statusBar.setConnected(up);
     if (up) loadForms();
   },
 });
 const statusBar = new StatusBar(stream);
+statusBar.setConnected(false);
 
 $("pause").addEventListener("click", () => {
   const paused = !plots.paused;
@@ -74,6 +82,40 @@ $("pause").addEventListener("click", () => {
 });
 $("window").addEventListener("change", () => plots.setWindow(Number($("window").value)));
 
+// ---- a recording in the same plots, with a scrubber
+function openReplay(name, samples) {
+  const { tMin, tMax } = plots.showRecording(name, samples);
+  const scrub = $("scrub");
+  scrub.min = String(tMin);
+  scrub.max = String(tMax);
+  scrub.step = "0.01";
+  scrub.value = String(tMax);
+  $("replay-name").textContent = `${name} (${samples.length} samples, ${(tMax - tMin).toFixed(1)} s)`;
+  $("replay-time").textContent = `t = ${tMax.toFixed(2)} s`;
+  $("replay").hidden = false;
+  $("plots").classList.add("replaying");
+}
+$("scrub").addEventListener("input", () => {
+  const t = Number($("scrub").value);
+  plots.scrub(t);
+  $("replay-time").textContent = `t = ${t.toFixed(2)} s`;
+});
+$("replay-live").addEventListener("click", () => {
+  plots.backToLive();
+  $("replay").hidden = true;
+  $("plots").classList.remove("replaying");
+});
+
+// ---- plot height from the room under the sticky bars: every chart fits 720 px
+function fitPlots() {
+  const bar = $("statusbar").getBoundingClientRect().height;
+  const controls = document.querySelector(".plot-controls").getBoundingClientRect().height;
+  const perChart = (window.innerHeight - bar - controls - 24) / plots.charts.length;
+  plots.setHeight(perChart - 52); // title row + legend
+}
+window.addEventListener("resize", fitPlots);
+fitPlots();
+
 $("token").value = getToken();
 $("token-form").addEventListener("submit", (ev) => {
   ev.preventDefault();
@@ -81,7 +123,27 @@ $("token-form").addEventListener("submit", (ev) => {
   toast($("token").value.trim() ? "token saved in this browser" : "token cleared", "ok");
 });
 
-// For the browser tests and for the curious: the live objects, read-only use.
-window.countersteer = { stream, plots, panels, statusBar };
+// ---- backfill: the plots start with the last window from the ring, then the stream follows
+async function backfill() {
+  const st = await get("/api/status");
+  if (!st.ok || typeof st.data.seq !== "number" || st.data.seq < 0) return 0;
+  const rate = st.data.rate_hz || 100;
+  const n = Math.min(10000, Math.round(Math.min(plots.windowS, BACKFILL_MAX_S) * rate));
+  const res = await get(`/api/telemetry?since=${Math.max(-1, st.data.seq - n)}&limit=${n}`);
+  if (!res.ok || !res.data.samples?.length) return 0;
+  const all = res.data.samples;
+  const kept = all.filter((s) => s.seq % DECIMATION === 0);
+  if (kept.length) plots.push(kept, { gap: 0 });
+  const last = all[all.length - 1];
+  stream.resumeAfter(last.seq, last.time_s);
+  return kept.length;
+}
 
-stream.start();
+// For the browser tests and for the curious: the live objects, read-only use.
+window.countersteer = { stream, plots, panels, statusBar, backfilled: null };
+
+backfill()
+  .then((n) => {
+    window.countersteer.backfilled = n;
+  })
+  .finally(() => stream.start());

@@ -10,9 +10,10 @@ const LATENCY_WINDOW_MS = 10000; // d_min is the fastest delivery seen over this
 const MAX_CATCHUP_SAMPLES = 6000; // on reconnect, ask the ring for at most this many old samples
 
 export class Stream {
-  constructor({ decimation = 2, onSamples, onStatus, onReset, onConnection }) {
+  constructor({ decimation = 2, onSamples, onStatus, onReset, onConnection, onEvents }) {
     this.decimation = decimation;
     this.onSamples = onSamples;
+    this.onEvents = onEvents;
     this.onStatus = onStatus;
     this.onReset = onReset; // the backend restarted: seq/time started again
     this.onConnection = onConnection;
@@ -90,6 +91,13 @@ export class Stream {
     setTimeout(() => this.connect(), delay);
   }
 
+  // Before the first connect: the samples already fetched (backfill) count as received, so
+  // the stream asks for what follows them (since=) and nothing is fetched twice.
+  resumeAfter(seq, timeS) {
+    this.lastSeq = seq;
+    this.lastTime = timeS;
+  }
+
   reset(why) {
     this.lastSeq = null;
     this.lastTime = null;
@@ -108,6 +116,10 @@ export class Stream {
     this.attempt = 0; // the link works: next drop starts the backoff from the bottom
     if (msg.type === "status") {
       this.onStatus?.(msg);
+      return;
+    }
+    if (msg.type === "events") {
+      this.onEvents?.(msg.events || []);
       return;
     }
     if (msg.type !== "samples") return;

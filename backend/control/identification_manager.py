@@ -3,15 +3,24 @@
 One run at a time. The loop plays the plan (backend.control.identification_runs) and hands the
 capture back through :meth:`IdentificationManager.on_capture`, which only enqueues it: the three
 methods and the validation run in this manager's worker thread.
+
+Runs persist across restarts: each run is written to ``<data dir>/identification/<run_id>.json``
+(atomically, by the worker and the operator's thread, never the loop) when it starts, ends and
+is applied; the manager reads them back at start. A run that was still running or analysing
+when the process stopped comes back as ``failed`` ("interrupted by a restart").
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import math
+import os
 import queue
 import threading
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from backend.control import commands as cmd
@@ -22,6 +31,11 @@ if TYPE_CHECKING:
     from backend.console import Console
 
 log = logging.getLogger(__name__)
+RUNS_DIR = "identification"
+_SAVED_FIELDS = (
+    "run_id", "started_at", "duration_s", "request", "state", "error", "result",
+    "recording_id", "applied",
+)  # fmt: skip
 
 
 @dataclass
@@ -52,10 +66,23 @@ class RunRecord:
         }
 
 
+def _finite(obj: Any) -> Any:
+    """JSON has no NaN/inf: non-finite floats become null (as the API shows them)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 class IdentificationManager:
     def __init__(self, console: Console) -> None:
         self._console = console
         self._runs: dict[str, RunRecord] = {}
+        self._dir = Path(console.data_dir) / RUNS_DIR
+        self._load()
         self._active: str | None = None
         self._lock = threading.Lock()
         self._work: queue.SimpleQueue[IdentificationCapture | None] = queue.SimpleQueue()
@@ -101,6 +128,7 @@ class IdentificationManager:
                 log.warning("identification %s not recorded: %s", plan.run_id, exc)
             self._runs[plan.run_id] = rec
             self._active = plan.run_id
+            self._save(rec)
             return rec
 
     def get(self, run_id: str) -> RunRecord:
@@ -149,6 +177,7 @@ class IdentificationManager:
         )
         self._console.apply_parameters(params)
         rec.applied = True
+        self._save(rec)
         return params
 
     def wait(self, run_id: str, timeout_s: float | None = None) -> RunRecord:
@@ -180,6 +209,7 @@ class IdentificationManager:
             if cap.aborted:
                 rec.state, rec.error = "aborted", cap.aborted
                 self._active = None
+                self._save(rec)
                 rec.ended.set()
                 continue
             rec.state = "analyzing"
@@ -191,7 +221,42 @@ class IdentificationManager:
                 rec.state, rec.error = "failed", f"{type(exc).__name__}: {exc}"
             finally:
                 self._active = None
+                self._save(rec)
                 rec.ended.set()
+
+    # ------------------------------------------------------------------ persistence
+    def _save(self, rec: RunRecord) -> None:
+        """Write the run (atomic rename). A failure is logged and said in the run's error."""
+        try:
+            self._dir.mkdir(parents=True, exist_ok=True)
+            data = _finite({k: getattr(rec, k) for k in _SAVED_FIELDS})
+            path = self._dir / f"{rec.run_id}.json"
+            tmp = path.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(data, allow_nan=False, default=str), encoding="utf-8")
+            os.replace(tmp, path)
+        except (OSError, TypeError, ValueError) as exc:
+            log.error("identification %s not saved: %s", rec.run_id, exc)
+            if rec.error is None:
+                rec.error = f"not saved to {self._dir}: {exc}"
+
+    def _load(self) -> None:
+        """The runs of earlier sessions, oldest first (a file that cannot be read is logged)."""
+        if not self._dir.is_dir():
+            return
+        loaded = []
+        for path in self._dir.glob("*.json"):
+            try:
+                data = json.loads(path.read_text(encoding="utf-8"))
+                rec = RunRecord(**{k: data[k] for k in _SAVED_FIELDS if k in data})
+            except (OSError, ValueError, TypeError) as exc:
+                log.error("identification run %s unreadable: %s", path.name, exc)
+                continue
+            if rec.state in ("running", "analyzing"):
+                rec.state, rec.error = "failed", "interrupted by a restart"
+            rec.ended.set()
+            loaded.append(rec)
+        for rec in sorted(loaded, key=lambda r: r.started_at):
+            self._runs[rec.run_id] = rec
 
     def _stop_recording(self, rec: RunRecord) -> None:
         active = self._console.recorder.active

@@ -12,6 +12,13 @@ const RIDER_FIELDS = [
     kind: "select",
     options: ["hands_off", "step", "sine", "ramp", "blocked"],
   },
+  {
+    name: "balance",
+    label: "balancing rider",
+    kind: "select",
+    options: ["on", "off"],
+    title: "a virtual rider who keeps the bike up (LQR steer torque on the Sharp model), the profile on top",
+  },
   { name: "torque_nm", label: "torque", unit: "N m", placeholder: "0" },
   { name: "start_s", label: "start after", unit: "s", placeholder: "0" },
   { name: "frequency_hz", label: "frequency (sine)", unit: "Hz", placeholder: "0.5" },
@@ -64,7 +71,7 @@ export class RiderPanel {
     form.append(this.apply);
     root.append(this.note, form);
     this.form = form;
-    fill(this.inputs, { profile: "hands_off" });
+    fill(this.inputs, { profile: "hands_off", balance: "on" });
     form.addEventListener("submit", (ev) => {
       ev.preventDefault();
       this.submit();
@@ -81,10 +88,11 @@ export class RiderPanel {
 
   async submit() {
     const body = readValues(this.inputs, { skipEmpty: true });
+    body.balance = body.balance === "on";
     const res = await put("/api/rider", body);
     if (res.ok) {
       clearErrors("rider", this.inputs);
-      toast(`rider: ${res.data.profile}`, "ok");
+      toast(`rider: ${res.data.profile}${res.data.balance ? " + balancing" : ""}`, "ok");
     } else {
       showErrors("rider", this.inputs, res, Object.keys(body));
     }

@@ -29,6 +29,40 @@ const PARAMS = [
   ["coulomb_nm", "coulomb_std_nm", "coulomb_nm", "β_s", "N m"],
 ];
 const PAPER_TABLE1 = { inertia_kg_m2: 0.0415, viscous_nm_s_per_rad: 13.956, coulomb_nm: 1.734 };
+// core/identification.py: well determined when |bias| + 2σ + |unconverged| < 2 % of the value,
+// and no parameter is when the model does not fit the data (residual > 3 × the quantization floor).
+const WELL_REL = 0.02;
+const ADEQUACY_LIMIT = 3.0;
+
+const pct = (x) => `${(100 * x).toFixed(x < 0.1 ? 1 : 0)} %`;
+
+// Why a parameter is (or is not) well determined: the backend's sentence when it gives one
+// (not_well_determined_because), else one derived from the figures it returns.
+export function verdict(r, key, stdKey) {
+  const well = r.well_determined?.[key] === true;
+  const given = r.not_well_determined_because?.[key];
+  const v = r[key];
+  const sd = r[stdKey];
+  const rel = v && sd != null && Number.isFinite(sd) ? (2 * sd) / Math.abs(v) : null;
+  if (well) {
+    return { well, reason: rel == null ? "confirmed by the backend" : `2σ = ${pct(rel)} of the value (limit ${pct(WELL_REL)})` };
+  }
+  if (given) return { well, reason: given };
+  const adequacy = r.fit?.model_adequacy_ratio;
+  if (adequacy != null && adequacy > ADEQUACY_LIMIT) {
+    return { well, reason: `the model does not fit this run: residual ${adequacy.toFixed(1)}× the sensor floor (limit ${ADEQUACY_LIMIT}×)` };
+  }
+  if (v == null || v === 0) return { well, reason: "no estimate" };
+  if (rel == null) return { well, reason: "no standard error from this method" };
+  if (rel >= WELL_REL) return { well, reason: `2σ = ${pct(rel)} of the value (limit ${pct(WELL_REL)}): excite more or longer` };
+  return { well, reason: `2σ = ${pct(rel)} is small, but the method's own bias was not checked (self-check)` };
+}
+
+function nrmseOf(validation, method) {
+  const v = validation?.[method];
+  if (!v || v.error) return { chirp: null, rect: null, error: v?.error };
+  return { chirp: v.validation_chirp?.nrmse_angle ?? null, rect: v.validation_rectangle?.nrmse_angle ?? null };
+}
 
 const sig = (x) => (x == null || !Number.isFinite(x) ? "—" : String(+x.toPrecision(4)));
 
@@ -47,20 +81,29 @@ export class IdentificationPanel {
     this.inputs = buildFields(adv, "ident", OVERRIDES);
     for (const input of Object.values(this.inputs)) input.placeholder = "default";
     this.state = el("div", { id: "ident-state", class: "ident-state", text: "no run yet" });
+    this.runSelect = el("select", { id: "ident-runs", title: "identification runs (kept across restarts)" });
+    this.runSelect.addEventListener("change", () => {
+      this.runId = this.runSelect.value;
+      this.method = null;
+      this.poll();
+    });
     this.progress = el("progress", { id: "ident-progress", max: "1", value: "0" });
     this.progressText = el("span", { id: "ident-progress-text" });
     this.table = el("table", { id: "ident-results", class: "results" });
     this.methodSelect = el("select", { id: "ident-method" });
     for (const m of METHODS) this.methodSelect.append(el("option", { value: m, text: m }));
     this.applyBtn = el("button", { id: "ident-apply", type: "button", text: "Apply", disabled: true });
+    this.confirmBox = el("div", { id: "ident-confirm", class: "confirm", hidden: true, role: "alertdialog" });
     this.plots = el("div", { class: "validation" }, el("div", { id: "ident-val-chirp" }), el("div", { id: "ident-val-rect" }));
     root.append(
       el("div", { class: "row" }, this.startBtn, this.abortBtn),
       adv,
+      el("div", { class: "row" }, el("label", { for: "ident-runs", text: "run" }), this.runSelect),
       this.state,
       el("div", { class: "row" }, this.progress, this.progressText),
       this.table,
       el("div", { class: "row" }, el("label", { for: "ident-method", text: "method" }), this.methodSelect, this.applyBtn),
+      this.confirmBox,
       this.plots,
     );
     this.startBtn.addEventListener("click", () => this.start());
@@ -77,9 +120,18 @@ export class IdentificationPanel {
     const res = await get("/api/identification");
     if (!res.ok) return;
     const runs = res.data.runs || [];
+    this.renderRunList(runs);
     if (!runs.length) return;
-    this.runId = runs[runs.length - 1].run_id;
+    if (!this.runId || !runs.some((r) => r.run_id === this.runId)) this.runId = runs[runs.length - 1].run_id;
     await this.poll();
+  }
+
+  // Every run the backend knows (kept in the data directory across restarts).
+  renderRunList(runs) {
+    const sel = this.runSelect;
+    sel.replaceChildren(...[...runs].reverse().map((r) => el("option", { value: r.run_id, text: `${r.run_id} · ${r.state}${r.started_at ? ` · ${String(r.started_at).replace("T", " ").slice(0, 16)}` : ""}` })));
+    if (this.runId) sel.value = this.runId;
+    sel.disabled = runs.length < 2;
   }
 
   async start() {
@@ -99,6 +151,12 @@ export class IdentificationPanel {
     toast(`identification ${this.runId} started (${res.data.duration_s} s)`, "ok");
     this.render();
     this.schedule();
+    this.refreshRuns();
+  }
+
+  async refreshRuns() {
+    const res = await get("/api/identification");
+    if (res.ok) this.renderRunList(res.data.runs || []);
   }
 
   async abort() {
@@ -117,9 +175,11 @@ export class IdentificationPanel {
     if (!this.runId) return;
     const res = await get(`/api/identification/${encodeURIComponent(this.runId)}`);
     if (res.ok) {
+      const before = this.run?.state;
       this.run = res.data;
       this.render();
       if (ACTIVE.has(this.run.state)) this.schedule();
+      else if (before && before !== this.run.state) this.refreshRuns();
     } else if (res.status === 404) {
       this.runId = null; // the backend restarted: the run is gone with its session
       this.run = null;
@@ -129,9 +189,44 @@ export class IdentificationPanel {
     }
   }
 
-  async apply() {
-    if (!this.runId) return;
+  // A set that is not well determined (or validates badly) needs a second, explicit click.
+  apply() {
+    if (!this.runId || !this.run?.result) return;
     const method = this.methodSelect.value;
+    const r = this.run.result.methods?.[method];
+    if (!r) return;
+    const doubts = [];
+    for (const [k, kStd, , label] of PARAMS) {
+      const v = verdict(r, k, kStd);
+      if (!v.well) doubts.push(`${label}: ${v.reason}`);
+    }
+    const n = nrmseOf(this.run.result.validation, method);
+    const worst = Math.max(n.chirp ?? 0, n.rect ?? 0);
+    if (worst > 0.2) doubts.push(`validation NRMSE ${pct(worst)} (the model misses the measured angle)`);
+    if (!doubts.length) {
+      this.doApply(method);
+      return;
+    }
+    const yes = el("button", { type: "button", id: "ident-confirm-apply", class: "danger", text: "Apply anyway" });
+    const no = el("button", { type: "button", id: "ident-confirm-cancel", text: "Cancel" });
+    const list = el("ul", {}, ...doubts.map((d) => el("li", { text: d })));
+    this.confirmBox.replaceChildren(
+      el("strong", { text: `The ${method} set of ${this.runId} is not well determined:` }),
+      list,
+      el("div", { class: "row" }, yes, no),
+    );
+    this.confirmBox.hidden = false;
+    yes.addEventListener("click", () => {
+      this.confirmBox.hidden = true;
+      this.doApply(method);
+    });
+    no.addEventListener("click", () => {
+      this.confirmBox.hidden = true;
+      toast("nothing applied", "info");
+    });
+  }
+
+  async doApply(method) {
     this.applyBtn.disabled = true;
     const res = await post(`/api/identification/${encodeURIComponent(this.runId)}/apply`, { method });
     this.applyBtn.disabled = false;
@@ -158,6 +253,7 @@ export class IdentificationPanel {
     this.abortBtn.disabled = !ACTIVE.has(run.state);
     const result = run.result;
     this.applyBtn.disabled = !(run.state === "done" && result);
+    if (this.applyBtn.disabled) this.confirmBox.hidden = true;
     if (!result) {
       this.table.replaceChildren();
       this.clearPlots();
@@ -172,6 +268,7 @@ export class IdentificationPanel {
   renderTable(result) {
     const head = el("tr", {}, el("th", { text: "method" }));
     for (const [, , , label, unit] of PARAMS) head.append(el("th", { text: `${label} [${unit}]` }));
+    head.append(el("th", { text: "validation NRMSE chirp / rect", title: "normalised RMS error of the simulated angle (paper Fig. 5/6)" }));
     const rows = [head];
     for (const m of METHODS) {
       const r = result.methods?.[m];
@@ -180,13 +277,22 @@ export class IdentificationPanel {
       const name = m === result.default_method ? `${m} (default)` : m;
       tr.append(el("td", { text: name }));
       for (const [k, kStd, kWell] of PARAMS) {
-        const well = r.well_determined?.[kWell];
         // Anything but an explicit true is shown as poorly determined: never flatter a value.
-        const cell = el("td", { class: well === true ? null : "poor" });
+        const v = verdict(r, kWell, kStd);
+        const cell = el("td", { class: v.well ? "well" : "poor", "data-param": k });
         cell.append(`${sig(r[k])} ± ${sig(r[kStd])}`);
-        if (well !== true) cell.append(el("span", { class: "poor-mark", title: "poorly determined by this data", text: " ⚠ poorly determined" }));
+        cell.append(el("span", { class: v.well ? "well-mark" : "poor-mark", text: v.well ? " ✓" : " ⚠ poorly determined" }));
+        cell.append(el("div", { class: "reason", text: v.reason }));
         tr.append(cell);
       }
+      const n = nrmseOf(result.validation, m);
+      const bad = Math.max(n.chirp ?? 0, n.rect ?? 0) > 0.2;
+      tr.append(
+        el("td", {
+          class: bad ? "poor nrmse" : "nrmse",
+          text: n.error ? `— (${n.error})` : `${n.chirp == null ? "—" : pct(n.chirp)} / ${n.rect == null ? "—" : pct(n.rect)}`,
+        }),
+      );
       tr.addEventListener("click", () => {
         this.method = m;
         this.render();
@@ -195,6 +301,7 @@ export class IdentificationPanel {
     }
     const paper = el("tr", { class: "reference" }, el("td", { text: "paper Table 1" }));
     for (const [k] of PARAMS) paper.append(el("td", { text: sig(PAPER_TABLE1[k]) }));
+    paper.append(el("td", { text: "" }));
     rows.push(paper);
     this.table.replaceChildren(...rows);
   }

@@ -1,11 +1,40 @@
-// Recordings: start/stop, list, download (RUN.csv and its JSON sidecar).
+// Recordings: start/stop, list, download (RUN.csv and its JSON sidecar), and open one in the
+// dashboard's plots (with a scrubber) without leaving the page.
 
 import { errorText, get, post } from "../api.js";
 import { el } from "../forms.js";
 import { toast } from "../status.js";
 
+const MAX_REPLAY_ROWS = 30000; // longer recordings are decimated for the browser
+
+// RUN.csv → samples (objects keyed by the telemetry field names of the header).
+export function parseRunCsv(text) {
+  const lines = text.split("\n").filter((l) => l.length);
+  if (!lines.length) return [];
+  const head = lines[0].split(",");
+  const step = Math.max(1, Math.ceil((lines.length - 1) / MAX_REPLAY_ROWS));
+  const out = [];
+  for (let i = 1; i < lines.length; i += step) {
+    const cells = lines[i].split(",");
+    const s = {};
+    head.forEach((name, j) => {
+      const c = cells[j];
+      if (c === undefined || c === "" || c === "nan" || c === "inf" || c === "-inf") s[name] = null;
+      else if (c === "True" || c === "true") s[name] = true;
+      else if (c === "False" || c === "false") s[name] = false;
+      else {
+        const n = Number(c);
+        s[name] = Number.isFinite(n) ? n : c; // mode, fault_code: text
+      }
+    });
+    out.push(s);
+  }
+  return out;
+}
+
 export class RecordingsPanel {
-  constructor(root) {
+  constructor(root, { onOpen } = {}) {
+    this.onOpen = onOpen;
     this.name = el("input", { id: "rec-name", type: "text", placeholder: "name (optional)", autocomplete: "off" });
     this.startBtn = el("button", { id: "rec-start", type: "button", text: "Start recording" });
     this.stopBtn = el("button", { id: "rec-stop", type: "button", text: "Stop", disabled: true });
@@ -38,10 +67,32 @@ export class RecordingsPanel {
     this.active.textContent = rec ? `recording ${rec.recording_id}: ${rec.rows} rows` : "not recording";
   }
 
+  openButton(r) {
+    const b = el("button", { type: "button", class: "rec-open", text: "view", title: "show it in the plots" });
+    b.disabled = !!r.active;
+    b.addEventListener("click", () => this.open(r.recording_id));
+    return b;
+  }
+
+  async open(id) {
+    const res = await fetch(`/api/recordings/${encodeURIComponent(id)}/run.csv`, { cache: "no-store" });
+    if (!res.ok) {
+      toast(`cannot open ${id}: HTTP ${res.status}`, "error");
+      return;
+    }
+    const samples = parseRunCsv(await res.text());
+    if (!samples.length) {
+      toast(`${id} has no rows`, "error");
+      return;
+    }
+    this.onOpen?.(id, samples);
+    toast(`showing ${id} in the plots (${samples.length} samples): drag the scrubber`, "ok");
+  }
+
   async load() {
     const res = await get("/api/recordings");
     if (!res.ok) return;
-    const head = el("tr", {}, ...["id", "started", "rows", "gaps", "download"].map((t) => el("th", { text: t })));
+    const head = el("tr", {}, ...["id", "started", "rows", "gaps", "", "download"].map((t) => el("th", { text: t })));
     const rows = [head];
     for (const r of [...(res.data.recordings || [])].reverse()) {
       const id = encodeURIComponent(r.recording_id);
@@ -60,6 +111,7 @@ export class RecordingsPanel {
           el("td", { text: (r.started_at || "").replace("T", " ").slice(0, 19) }),
           el("td", { text: String(r.rows ?? "—") }),
           el("td", { text: String(r.gaps ?? "—") }),
+          el("td", {}, this.openButton(r)),
           links,
         ),
       );
