@@ -110,8 +110,10 @@ $("replay-live").addEventListener("click", () => {
 function fitPlots() {
   const bar = $("statusbar").getBoundingClientRect().height;
   const controls = document.querySelector(".plot-controls").getBoundingClientRect().height;
-  const perChart = (window.innerHeight - bar - controls - 24) / plots.charts.length;
-  plots.setHeight(perChart - 52); // title row + legend
+  const perChart = (window.innerHeight - bar - controls - 16) / plots.charts.length;
+  const box = plots.charts[0].box;
+  const extra = box.getBoundingClientRect().height - plots.height; // title row + legend
+  plots.setHeight(perChart - extra);
 }
 window.addEventListener("resize", fitPlots);
 fitPlots();

@@ -10,7 +10,8 @@ export const MAX_WINDOW_S = 120; // kept in memory whatever window is shown
 const REDRAW_MS = 50; // 20 redraws a second is plenty for the eye and cheap for the CPU
 const AXIS_SIZE = 55; // px for each y axis
 const LABEL_SIZE = 18; // px for each y axis label (the same on both sides of every chart)
-const MIN_PLOT_H = 96;
+const MIN_PLOT_H = 90; // below this a chart is unreadable: the page scrolls instead
+const BOTTOM_AXIS_EXTRA = 12; // the last chart carries the time axis label
 const MAX_PLOT_H = 150;
 
 const fmt = (digits) => (u, v) => (v == null ? "—" : v.toFixed(digits));
@@ -259,7 +260,7 @@ export class LivePlots {
     }
     const opts = {
       width: this.width(),
-      height: this.height,
+      height: this.height + (bottom ? BOTTOM_AXIS_EXTRA : 0),
       scales,
       cursor: { sync: { key: "countersteer-live" }, drag: { x: true, y: false } },
       legend: { live: true },
@@ -313,7 +314,10 @@ export class LivePlots {
 
   resize() {
     const w = this.width();
-    for (const { chart } of this.charts) chart.setSize({ width: w, height: this.height });
+    this.charts.forEach(({ chart }, i) => {
+      const bottom = i === this.charts.length - 1;
+      chart.setSize({ width: w, height: this.height + (bottom ? BOTTOM_AXIS_EXTRA : 0) });
+    });
   }
 
   sliceFor(series, lo, hi, store = this.store) {

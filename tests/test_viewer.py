@@ -17,7 +17,7 @@ from websockets.sync.client import connect
 from backend.control.telemetry import TELEMETRY_FIELDS, TelemetrySample
 from backend.sharp_config import load_sharp_params
 from backend.viewer import BikeGeometry, BikeViewer, bike_pose
-from backend.viewer.geometry import TORQUE_ARROW_M_PER_NM
+from backend.viewer.geometry import torque_arrow_length_m
 from backend.viewer.server import readout_text
 
 G = BikeGeometry.from_sharp(load_sharp_params())  # config/sharp1971.toml
@@ -180,9 +180,19 @@ def test_torque_arrow_points_the_way_the_rider_pushes(torque: float) -> None:
     p = pose(rider_torque_nm=torque)
     start, end = p.torque_arrow_m[0]
     np.testing.assert_allclose(start, G.right_grip_in_bar_m)
-    # Positive torque steers right: the right grip is pushed back (−x), TORQUE_ARROW_M_PER_NM a N m.
-    np.testing.assert_allclose(end - start, [-TORQUE_ARROW_M_PER_NM * torque, 0, 0], atol=1e-12)
+    # Positive torque steers right: the right grip is pushed back (−x), sqrt-scaled.
+    length = 0.2 * math.sqrt(abs(torque))
+    np.testing.assert_allclose(end - start, [-math.copysign(length, torque), 0, 0], atol=1e-12)
     assert p.torque_arrow_visible
+
+
+def test_torque_arrow_is_readable_at_1_nm_and_grows_monotonically() -> None:
+    # 1 N m: at least a fifth of a metre (the issue: 3 cm was unreadable); 10 N m still < 1 m
+    assert torque_arrow_length_m(1.0) >= 0.2
+    assert torque_arrow_length_m(10.0) < 1.0
+    lengths = [torque_arrow_length_m(t) for t in (0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)]
+    assert lengths == sorted(lengths)
+    assert torque_arrow_length_m(-3.0) == -torque_arrow_length_m(3.0)
 
 
 def test_nulls_draw_as_upright_and_tiny_torque_hides_the_arrow() -> None:
@@ -413,3 +423,13 @@ def test_publishes_at_most_the_rate_and_each_frame_in_one_atomic_block() -> None
     assert block_count >= frames  # one server.atomic() per published frame
     assert block_count <= frames + 1
     assert block_count == frames
+
+
+@pytest.mark.parametrize("angle_deg", [179.7, -120.0, 95.0])
+def test_a_bar_past_90_degrees_does_not_look_like_a_straight_one(angle_deg: float) -> None:
+    """The bar tube alone is symmetric (179.7° ≈ 0° to the eye); its pointer is not."""
+    tip = G.bar_pointer_tip_in_bar_m
+    straight = quat_to_matrix(pose(steer_angle_rad=0.0).bar_wxyz) @ tip
+    wound = quat_to_matrix(pose(steer_angle_rad=math.radians(angle_deg)).bar_wxyz) @ tip
+    assert straight[0] > 0.1  # forward at 0°
+    assert wound[0] < 0.0  # beyond ±90° it points backwards: visibly turned round

@@ -35,8 +35,18 @@ DOWN_TO_UP = -1.0  # sign of an angle about Sharp's downward z (or steer) axis, 
 
 BAR_HALF_WIDTH_M = 0.35  # handlebar grip to grip 0.7 m: a sports bike's bar
 BAR_HEIGHT_M = 0.95  # handlebar above the ground, upright bike
-TORQUE_ARROW_M_PER_NM = 0.03  # 10 N m draws a 0.3 m arrow
+# The rider-torque arrow grows as the square root of the torque: readable at 1 N m (0.2 m,
+# two thirds of the bar's half width) and still on screen at the paper's 10 N m (0.63 m).
+TORQUE_ARROW_M_AT_1NM = 0.2
 TORQUE_ARROW_MIN_NM = 0.05  # below this the arrow is hidden (a zero-length arrow renders badly)
+# The bar is drawn asymmetric (a forward pointer at its centre, the right grip coloured), so a
+# bar wound past ±90° (e.g. 179.7°) never looks like one at 0°.
+BAR_POINTER_M = 0.14
+
+
+def torque_arrow_length_m(torque_nm: float) -> float:
+    """Signed arrow length [m]: ``TORQUE_ARROW_M_AT_1NM · sign(τ) · sqrt(|τ| / 1 N m)``."""
+    return math.copysign(TORQUE_ARROW_M_AT_1NM * math.sqrt(abs(torque_nm)), torque_nm)
 
 
 @dataclass(frozen=True)
@@ -115,6 +125,11 @@ class BikeGeometry:
         return (BAR_HEIGHT_M - float(self.steer_origin_m[2])) / math.cos(self.caster_rad)
 
     @property
+    def bar_pointer_tip_in_bar_m(self) -> np.ndarray:
+        """Tip of the pointer on the bar's centre, forward (+x) of the bar at θ_h = 0."""
+        return np.array([BAR_POINTER_M, 0.0, self.bar_height_on_axis_m])
+
+    @property
     def right_grip_in_bar_m(self) -> np.ndarray:
         """Right grip end in the /bar frame (y is left, so the right grip is at −y)."""
         return np.array([0.0, -BAR_HALF_WIDTH_M, self.bar_height_on_axis_m])
@@ -154,12 +169,12 @@ def bike_pose(
     The front frame steers with the model's δ (``steer_ref_rad``); the solid handlebar shows the
     measured θ_h, the ghost the reference δ. The rider-torque arrow starts at the right grip and
     points the way the rider pushes it: positive torque steers right, which pulls the right grip
-    back (−x of the bar frame), ``TORQUE_ARROW_M_PER_NM`` metres per N m.
+    back (−x of the bar frame), :func:`torque_arrow_length_m` long.
     """
     delta = _finite(steer_ref_rad)
     torque = _finite(rider_torque_nm)
     grip = geometry.right_grip_in_bar_m
-    tip = grip + np.array([-TORQUE_ARROW_M_PER_NM * torque, 0.0, 0.0])
+    tip = grip + np.array([-torque_arrow_length_m(torque), 0.0, 0.0])
     return BikePose(
         bike_wxyz=tf.SO3.from_z_radians(DOWN_TO_UP * _finite(yaw_rad)).wxyz,
         rear_wxyz=tf.SO3.from_x_radians(_finite(roll_rad)).wxyz,

@@ -22,7 +22,13 @@ import viser
 from backend.control.telemetry import TelemetrySample
 from backend.sharp_config import load_sharp_params
 from backend.timing import PeriodicThread, TimingWindow
-from backend.viewer.geometry import BAR_HALF_WIDTH_M, BikeGeometry, BikePose, bike_pose
+from backend.viewer.geometry import (
+    BAR_HALF_WIDTH_M,
+    BAR_POINTER_M,
+    BikeGeometry,
+    BikePose,
+    bike_pose,
+)
 from core.sharp import SharpParams
 
 log = logging.getLogger(__name__)
@@ -37,6 +43,7 @@ _FORK = (170, 170, 180)
 _BAR = (220, 60, 40)
 _GHOST = (60, 200, 90)
 _TORQUE = (250, 190, 20)
+_GRIP_RIGHT = (250, 250, 250)
 
 
 @dataclass(frozen=True)
@@ -230,6 +237,20 @@ class BikeViewer:
             color=_BAR,
             position=(0.0, 0.0, bar_z),
             wxyz=axle_y,
+        )
+        # Asymmetric on purpose: a forward pointer and a coloured right grip, so a bar wound
+        # past ±90° (179.7°) does not look like one at 0°.
+        scene.add_box(
+            "/bike/rear/steer/bar/pointer",
+            color=_BAR,
+            dimensions=(BAR_POINTER_M, 0.03, 0.03),
+            position=(BAR_POINTER_M / 2.0, 0.0, bar_z),
+        )
+        scene.add_box(
+            "/bike/rear/steer/bar/right_grip",
+            color=_GRIP_RIGHT,
+            dimensions=(0.05, 0.12, 0.05),
+            position=(0.0, -(BAR_HALF_WIDTH_M - 0.06), bar_z),
         )
         self._ghost = scene.add_frame("/bike/rear/steer/ghost", show_axes=False)
         scene.add_cylinder(
