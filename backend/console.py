@@ -20,6 +20,7 @@ import numpy as np
 from backend import __version__
 from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, ObserverConfig, build_design, observer_poles
+from backend.control.events import EventLog
 from backend.control.identification_manager import IdentificationManager
 from backend.control.operator import LeaseView, OperatorLease
 from backend.control.parameters import ParameterSet, ParameterStore, table1
@@ -116,12 +117,14 @@ class Console:
             settings.safety.operator_timeout_s,
             clock_ns=(lambda: self.runtime.lockstep_clock_ns()) if lockstep else time.monotonic_ns,
         )
+        self.events = EventLog(self.data_dir)
         self.runtime = ControlRuntime(
             settings,
             self.rig,
             design,
             on_identification_done=self.identification.on_capture,
             operator=self.operator,
+            events=self.events,
         )
         self.runtime.applied = applied
         # One writer of the design at a time (gains, observer, speed, parameters): build, submit,
@@ -130,6 +133,8 @@ class Console:
         self.command_timeout_s = COMMAND_TIMEOUT_PERIODS * self.dt + 1.0
         self.lockstep_periods_per_command = COMMAND_TIMEOUT_PERIODS
         self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
+        if self.rig.rider is not None:  # the simulated balancing rider watches the virtual bike
+            self.rig.rider.set_bike_source(self.runtime.bike_view)
         self.viewer: Any = None
         self.viser_port: int | None = None
         self._with_viewer = with_viewer
@@ -156,6 +161,7 @@ class Console:
         gc.collect()
         gc.freeze()
         if not self.lockstep:
+            self.events.start()
             self.runtime.start()
 
     def stop(self) -> None:
@@ -169,6 +175,7 @@ class Console:
                 self.viewer.stop()
                 self.viewer = None
             self.rig.close()
+            self.events.stop()  # after the loop: its last events reach the file
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -233,6 +240,10 @@ class Console:
         except cmd.CommandRefusedError as exc:
             raise ConsoleError(exc.code, str(exc)) from None
 
+    def _event(self, event_kind: str, text: str, /, **data: Any) -> None:
+        """An event of an operation done from the web/CLI side, at the loop's current time."""
+        self.events.append(event_kind, text, self.runtime.status.time_s, **data)
+
     def latest(self) -> TelemetrySample | None:
         return self.runtime.ring.latest()
 
@@ -266,6 +277,10 @@ class Console:
     def reset(self) -> tuple[str, str]:
         return self._mode_command(cmd.Reset())
 
+    def reset_bike(self) -> tuple[str, str]:
+        """Virtual bike upright; a latched fault whose cause is gone is reset too."""
+        return self._mode_command(cmd.ResetBike())
+
     def set_speed(self, speed_m_s: float) -> float:
         b = self.settings.bike
         if not (math.isfinite(speed_m_s) and b.min_speed_m_s <= speed_m_s <= b.max_speed_m_s):
@@ -277,6 +292,7 @@ class Console:
         model = sharp.discretize(self.sharp_params, float(speed_m_s), self.dt)
         with self._settings_lock:
             self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
+        self._event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
         return float(speed_m_s)
 
     def check_gains(self, gains: pid.PidGains) -> list[complex]:
@@ -314,7 +330,12 @@ class Console:
                 raise ConsoleError("validation_error", str(exc), 422) from None
             self.check_gains(new)
             self._apply_design(replace(self.runtime.design, pid=new), gains=new)
-            return new
+        self._event(
+            "gains",
+            "gains " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()),
+            **{k: float(v) for k, v in changes.items()},
+        )
+        return new
 
     def set_observer(self, config: ObserverConfig) -> ObserverConfig:
         if config.kind not in ("luenberger", "kalman"):
@@ -324,13 +345,19 @@ class Console:
             if replace(config, kind=self.observer_config.kind) == self.observer_config:
                 # only the active kind changes: both observers already run, nothing restarts
                 self._apply_design(replace(current, observer_kind=config.kind), observer=config)
+                self._event("observer", f"observer {config.kind}", **config.as_dict())
                 return config
             try:
                 design = self._design(self.parameters, self.gains, config, current.bike.speed_m_s)
             except ValueError as exc:
                 raise ConsoleError("observer_design_failed", str(exc), 422) from None
             self._apply_design(replace(design, bike=current.bike), observer=config)
-            return config
+        self._event(
+            "observer",
+            f"observer {config.kind} redesigned (settling {config.settling_time_s:g} s)",
+            **config.as_dict(),
+        )
+        return config
 
     def observer_poles(self) -> list[complex]:
         return observer_poles(self.runtime.design)
@@ -341,6 +368,14 @@ class Console:
                 "not_simulated", "the virtual rider exists only on the simulated rig"
             )
         self._run(cmd.SetRider(profile=profile))
+        self._event(
+            "rider",
+            f"rider {profile.kind} {profile.torque_nm:g} N m"
+            + (" + balancing" if profile.balance else ""),
+            profile=profile.kind,
+            torque_nm=profile.torque_nm,
+            balance=profile.balance,
+        )
         return profile
 
     def inject_fault(self, kind: str, frames: list[str], count: int | None, delay: int) -> None:
@@ -404,6 +439,12 @@ class Console:
                 except OSError:
                     log.exception("the previous parameter set could not be put back")
                 raise
+        self._event(
+            "parameters",
+            f"parameters J_eq = {params.inertia_kg_m2:.4g}, "
+            f"β'_eq = {params.viscous_nm_s_per_rad:.4g}, β_s = {params.coulomb_nm:.4g}",
+            **params.as_dict(),
+        )
         return params
 
     def sidecar(self) -> dict[str, Any]:

@@ -165,6 +165,7 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
         console.runtime.ring,
         lambda host: status_dict(console, host, app.state.estop_port),
         max_clients=console.settings.server.max_stream_clients,
+        events=console.events,
     )
     if console.settings.server.cors_origins:
         app.add_middleware(

@@ -138,6 +138,8 @@ class RiderBody(Body):
     # The simulated hand must stay resolvable by the simulator's 0.25 ms internal step.
     stiffness_nm_per_rad: float = Field(300.0, ge=0.0, le=5000.0, allow_inf_nan=False)
     damping_nm_s_per_rad: float = Field(3.0, ge=0.0, le=50.0, allow_inf_nan=False)
+    # A virtual rider who keeps the bike up (LQR on the Sharp model), the profile on top.
+    balance: bool = False
 
 
 class IdentificationRequest(Body):
@@ -318,6 +320,22 @@ class Telemetry(View):
 
 class Speed(View):
     speed_m_s: float
+
+
+class Event(View):
+    seq: int
+    time_s: float = Field(description="control time, the plots' time axis [s]")
+    wall_time_s: float = Field(description="Unix time [s]")
+    kind: str = Field(examples=["fault"])
+    text: str = Field(examples=["SENSOR_STALE: no new measurement for 26 periods (0.260 s)"])
+    data: dict[str, Any] | None = None
+
+
+class Events(View):
+    events: list[Event]
+    head_seq: int
+    write_errors: int = Field(description="failed writes of events.jsonl (retried)")
+    last_write_error: str | None
 
 
 class SimFaultInjected(View):

@@ -66,6 +66,11 @@ def status_dict(
         "viser_port": console.viser_port,
         "estop_url": estop,  # the dedicated e-stop listener (README "Safety"), when served
         "version": __version__,
+        "events": {
+            "head_seq": console.events.head_seq,
+            "write_errors": console.events.write_errors,
+            "last_write_error": console.events.last_write_error,
+        },
     }
 
 
