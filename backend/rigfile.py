@@ -25,6 +25,7 @@ from pathlib import Path
 from backend.inputerror import InputError, line_of_key, read_toml
 from backend.paths import config_dir
 from core.handlebar import HandlebarParams
+from core.rig_sim import ANGLE_SENSORS, RigImperfections
 
 _RIG_SCHEMA: dict[str, dict[str, bool]] = {  # section -> key -> required
     "motor": {
@@ -116,6 +117,55 @@ class HandlebarConfig:
     voltage_limit_v: float
     current_limit_a: float
     seed: int
+    imperfections: RigImperfections | None = None  # [rig_imperfections]; None: ideal rig
+
+
+# [rig_imperfections] of handlebar.toml: key -> kind ("float", "bool", "sensor"). Every key is
+# optional (absent = the ideal rig's value); coulomb_pos_nm / coulomb_neg_nm absent = β_s.
+IMPERFECTION_KEYS: dict[str, str] = {
+    "measurement_latency_s": "float",
+    "coulomb_pos_nm": "float",
+    "coulomb_neg_nm": "float",
+    "torque_offset_nm": "float",
+    "current_offset_a": "float",
+    "current_gain": "float",
+    "angle_sensor": "sensor",
+    "angle_noise_std_rad": "float",
+    "angle_float32": "bool",
+    "encoder_phase": "float",
+}
+
+
+def imperfections_from_mapping(
+    values: dict[str, object], path: Path, text: str = "", section: str = "rig_imperfections"
+) -> RigImperfections:
+    """:class:`RigImperfections` from ``key = value`` pairs; any bad key or value is an
+    :class:`InputError` naming the key (and its line when ``text`` is the file's)."""
+    kwargs: dict[str, object] = {}
+    for key, value in values.items():
+        line = line_of_key(text, key, section) if text else None
+        kind = IMPERFECTION_KEYS.get(key)
+        if kind is None:
+            raise InputError(
+                path,
+                f"unknown key '{key}' in [{section}] (known: {', '.join(IMPERFECTION_KEYS)})",
+                line,
+            )
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise InputError(path, f"[{section}] {key} must be true or false", line)
+        elif kind == "sensor":
+            if value not in ANGLE_SENSORS:
+                raise InputError(
+                    path, f"[{section}] {key} must be one of {', '.join(ANGLE_SENSORS)}", line
+                )
+        elif isinstance(value, bool) or not isinstance(value, int | float):
+            raise InputError(path, f"[{section}] {key} must be a number, got {value!r}", line)
+        kwargs[key] = float(value) if kind == "float" else value
+    try:
+        return RigImperfections(**kwargs)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise InputError(path, f"[{section}] {exc}") from None
 
 
 def load_handlebar_toml(path: str | Path | None = None) -> HandlebarConfig:
@@ -146,6 +196,9 @@ def load_handlebar_toml(path: str | Path | None = None) -> HandlebarConfig:
                 path, text, "simulator", "current_limit_a", sim["current_limit_a"]
             ),
             seed=int(sim["seed"]),
+            imperfections=imperfections_from_mapping(
+                dict(data.get("rig_imperfections", {})), path, text
+            ),
         )
     except KeyError as exc:
         raise InputError(path, f"missing key {exc.args[0]!r}") from None

@@ -40,6 +40,26 @@ at the end of the piece within ``±current_limit_a`` (the end current is affine 
 voltage, so the range is exact), then saturated again (the supply wins if the back-EMF is too
 large for the limit to be held). The reported ``voltage_v`` is the mean applied voltage.
 
+Imperfections (:class:`RigImperfections`, all off by default)
+------------------------------------------------------------
+What real rigs have and the ideal model does not, so that the identification and the
+estimators can be tested against them:
+
+* measurement latency ``d`` (0-30 ms, sub-sample): the angle and current reported at ``t_k``
+  are those of ``t_k − d`` (a CAN frame built before it is sent). The true state at every
+  internal step boundary is kept in :attr:`RigSimState.history`; the state at ``t_k − d`` is
+  the cubic Hermite interpolant in ``θ`` (with ``θ̇``) and linear in ``i`` between the two
+  boundaries around it: exact when ``d`` is a multiple of the internal step;
+* asymmetric dry friction ``coulomb_pos_nm`` (moving ``θ̇ > 0``) / ``coulomb_neg_nm``, and a
+  constant external ``torque_offset_nm`` (cable pull, unbalance);
+* current sensor offset and gain error: ``i_meas = gain · i + offset`` (+ noise, quantum);
+* angle sensor: the encoder (``q`` from ``encoder_counts_per_rev``, with a ``encoder_phase``
+  fraction of a count for the count boundaries), or ``analog`` (no quantum, white noise
+  ``angle_noise_std_rad``); ``angle_float32`` stores the reading as a float32.
+
+Drive saturation is the voltage limit and current limit below; the sample's *applied*
+voltage is reported (``RigSample.voltage_v``) beside the command.
+
 Sensors
 -------
 Encoder: ``angle = q · round(θ_h / q)``, ``q = 2π / counts_per_rev`` (round to the nearest
@@ -63,6 +83,8 @@ from core.rider import RiderProfile, rider_torque
 
 __all__ = [
     "BISECTION_LEVELS",
+    "MAX_LATENCY_S",
+    "RigImperfections",
     "RigSample",
     "RigSimParams",
     "RigSimState",
@@ -75,6 +97,81 @@ __all__ = [
 
 BISECTION_LEVELS = 20
 """Events are located to ``internal_dt / 2**BISECTION_LEVELS``."""
+
+MAX_LATENCY_S = 0.1
+"""Largest simulated measurement latency [s] (the history kept grows with it)."""
+
+ANGLE_SENSORS = ("encoder", "analog")
+
+
+@dataclass(frozen=True)
+class RigImperfections:
+    """What a real rig adds to the model; the defaults are the ideal rig (all off).
+
+    Attributes
+    ----------
+    measurement_latency_s : float
+        Angle and current reported at ``t_k`` were taken at ``t_k − d`` [s], ``0 ≤ d ≤ 0.1``.
+    coulomb_pos_nm, coulomb_neg_nm : float or None
+        Dry friction while turning positive / negative [N m]; ``None``: the plant's ``β_s``.
+    torque_offset_nm : float
+        Constant external torque on the handlebar [N m] (positive turns it positive).
+    current_offset_a : float
+        Current sensor offset [A].
+    current_gain : float
+        Current sensor gain (1: exact).
+    angle_sensor : {"encoder", "analog"}
+        Encoder (quantized to ``encoder_counts_per_rev``) or an analogue sensor (no quantum).
+    angle_noise_std_rad : float
+        White noise on the angle reading, 1 σ [rad] (interpolation jitter, analogue noise).
+    angle_float32 : bool
+        The reading travels as a float32.
+    encoder_phase : float
+        Where the count boundaries lie, as a fraction of a count in ``[0, 1)``.
+    """
+
+    measurement_latency_s: float = 0.0
+    coulomb_pos_nm: float | None = None
+    coulomb_neg_nm: float | None = None
+    torque_offset_nm: float = 0.0
+    current_offset_a: float = 0.0
+    current_gain: float = 1.0
+    angle_sensor: str = "encoder"
+    angle_noise_std_rad: float = 0.0
+    angle_float32: bool = False
+    encoder_phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        d = self.measurement_latency_s
+        if not (math.isfinite(d) and 0.0 <= d <= MAX_LATENCY_S):
+            raise ValueError(
+                f"measurement_latency_s must be in [0, {MAX_LATENCY_S:g}] s, got {d!r}"
+            )
+        for name in ("coulomb_pos_nm", "coulomb_neg_nm"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        for name in ("torque_offset_nm", "current_offset_a"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.current_gain) and self.current_gain > 0.0):
+            raise ValueError(f"current_gain must be positive, got {self.current_gain!r}")
+        if self.angle_sensor not in ANGLE_SENSORS:
+            raise ValueError(
+                f"angle_sensor must be one of {', '.join(ANGLE_SENSORS)}, got {self.angle_sensor!r}"
+            )
+        if not (math.isfinite(self.angle_noise_std_rad) and self.angle_noise_std_rad >= 0.0):
+            raise ValueError(
+                f"angle_noise_std_rad must be non-negative, got {self.angle_noise_std_rad!r}"
+            )
+        if not (math.isfinite(self.encoder_phase) and 0.0 <= self.encoder_phase < 1.0):
+            raise ValueError(f"encoder_phase must be in [0, 1), got {self.encoder_phase!r}")
+
+    def friction_nm(self, beta_s: float) -> tuple[float, float]:
+        """``(f₊, f₋)``: dry friction turning positive and negative [N m]."""
+        pos = beta_s if self.coulomb_pos_nm is None else self.coulomb_pos_nm
+        neg = beta_s if self.coulomb_neg_nm is None else self.coulomb_neg_nm
+        return float(pos), float(neg)
 
 
 @dataclass(frozen=True)
@@ -97,6 +194,8 @@ class RigSimParams:
         Drive current limit [A].
     internal_dt_s : float
         Internal step [s]; ``L/R ≈ 1 ms``, so 0.25 ms keeps the held rider torque accurate.
+    imperfections : RigImperfections
+        Latency, friction asymmetry, offsets, sensor kind (default: none).
     """
 
     plant: HandlebarParams
@@ -106,6 +205,7 @@ class RigSimParams:
     voltage_limit_v: float
     current_limit_a: float
     internal_dt_s: float = 2.5e-4
+    imperfections: RigImperfections = RigImperfections()
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, HandlebarParams):
@@ -121,6 +221,8 @@ class RigSimParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be positive and finite, got {value!r}")
+        if not isinstance(self.imperfections, RigImperfections):
+            raise ValueError("imperfections must be a RigImperfections")
         _kernel(self.plant, float(self.internal_dt_s))  # design at configuration time
 
     @property
@@ -131,13 +233,18 @@ class RigSimParams:
 
 @dataclass(frozen=True)
 class RigSimState:
-    """True state of the rig at ``time_s``; ``stuck``: at rest and held by static friction."""
+    """True state of the rig at ``time_s``; ``stuck``: at rest and held by static friction.
+
+    ``history``: ``(t, θ, θ̇, i)`` at the internal step boundaries of the last
+    ``measurement_latency_s`` (empty without latency), oldest first.
+    """
 
     time_s: float
     theta_rad: float
     omega_rad_s: float
     current_a: float
     stuck: bool
+    history: tuple[tuple[float, float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not (
@@ -176,12 +283,17 @@ class SimulatorConstants(Protocol):
     current_resolution_a: float
     voltage_limit_v: float
     current_limit_a: float
+    imperfections: RigImperfections | None  # None: the ideal rig
 
 
 def rig_sim_params_from_config(
     plant: HandlebarParams, cfg: SimulatorConstants, *, internal_dt_s: float = 2.5e-4
 ) -> RigSimParams:
-    """:class:`RigSimParams` from a plant and any object with the simulator constants."""
+    """:class:`RigSimParams` from a plant and any object with the simulator constants.
+
+    ``cfg.imperfections`` (``None``: the ideal rig) is taken over.
+    """
+    imperfections = cfg.imperfections
     return RigSimParams(
         plant=plant,
         encoder_counts_per_rev=int(cfg.encoder_counts_per_rev),
@@ -190,6 +302,7 @@ def rig_sim_params_from_config(
         voltage_limit_v=float(cfg.voltage_limit_v),
         current_limit_a=float(cfg.current_limit_a),
         internal_dt_s=float(internal_dt_s),
+        imperfections=imperfections if imperfections is not None else RigImperfections(),
     )
 
 
@@ -297,7 +410,11 @@ def rig_step(
             f"c/J_eq·h ≤ 0.5 (h = {h:.3g} s); lower internal_dt_s"
         )
 
-    beta_s = plant.beta_s
+    imp = p.imperfections
+    f_pos, f_neg = imp.friction_nm(plant.beta_s)  # dry friction turning + / −
+    has_friction = f_pos > 0.0 or f_neg > 0.0
+    offset = imp.torque_offset_nm
+    latency = imp.measurement_latency_s
     nkt = plant.N_1 * plant.k_t
     R = plant.R
     vmax = p.voltage_limit_v
@@ -308,11 +425,15 @@ def rig_step(
 
     omega, i, theta = s.omega_rad_s, s.current_a, s.theta_rad
     t0 = s.time_s
+    history = list(s.history) if latency > 0.0 else []
+    if latency > 0.0 and not history:
+        history.append((t0, theta, omega, i))
     # Integrals over the sample, in ticks of h / 2^BISECTION_LEVELS.
     rider_int = friction_int = voltage_int = 0.0
     tau_h = 0.0
     for k in range(n):
         tau_h = rider_torque(rider, t0 + k * h, theta, omega)
+        tau_ext = tau_h + offset  # what acts on the bar besides motor and friction
         remaining = full
         level = BISECTION_LEVELS
         searching = False
@@ -320,8 +441,8 @@ def rig_step(
             j = min(level, remaining.bit_length() - 1)
             ticks = 1 << j
             if omega == 0.0:
-                net = nkt * i + tau_h
-                stuck = beta_s > 0.0 and abs(net) <= beta_s
+                net = nkt * i + tau_ext
+                stuck = has_friction and -f_neg <= net <= f_pos
                 direction = 1.0 if net >= 0.0 else -1.0
             else:
                 stuck = False
@@ -334,23 +455,24 @@ def rig_step(
                 u = min(max(min(max(u_cmd, lo), hi), -vmax), vmax)
                 i_ss = u / R
                 i_new = e * i + one_minus_e * i_ss
-                event = abs(nkt * i_new + tau_h) > beta_s  # break-away inside this piece
+                net_new = nkt * i_new + tau_ext
+                event = not (-f_neg <= net_new <= f_pos)  # break-away inside this piece
                 if not event or j == 0:
-                    friction_int += (nkt * (i_ss + (i - i_ss) * m) + tau_h) * ticks
+                    friction_int += (nkt * (i_ss + (i - i_ss) * m) + tau_ext) * ticks
                     i = i_new
             else:
                 a00, a01, b00, b01, b02, a10, a11, b10, b11, b12, a20, a21, b20, b21, b22 = (
                     slip_tab[j]
                 )
-                tau_sp = beta_s * direction
-                i_free = a10 * omega + a11 * i + b10 * tau_h + b12 * tau_sp
+                tau_sp = f_pos if direction > 0.0 else -f_neg
+                i_free = a10 * omega + a11 * i + b10 * tau_ext + b12 * tau_sp
                 lo = (-imax - i_free) / b11
                 hi = (imax - i_free) / b11
                 u = min(max(min(max(u_cmd, lo), hi), -vmax), vmax)
-                omega_new = a00 * omega + a01 * i + b00 * tau_h + b01 * u + b02 * tau_sp
-                event = beta_s > 0.0 and omega_new * direction <= 0.0  # velocity zero inside
+                omega_new = a00 * omega + a01 * i + b00 * tau_ext + b01 * u + b02 * tau_sp
+                event = has_friction and omega_new * direction <= 0.0  # velocity zero inside
                 if not event or j == 0:
-                    theta += a20 * omega + a21 * i + b20 * tau_h + b21 * u + b22 * tau_sp
+                    theta += a20 * omega + a21 * i + b20 * tau_ext + b21 * u + b22 * tau_sp
                     i = i_free + b11 * u
                     omega = 0.0 if event else omega_new
                     friction_int += tau_sp * ticks
@@ -369,16 +491,24 @@ def rig_step(
                 if level < 0:
                     searching = False
                     level = BISECTION_LEVELS
+        if latency > 0.0:
+            history.append((t0 + (k + 1) * h, theta, omega, i))
 
-    stuck_end = omega == 0.0 and abs(nkt * i + tau_h) <= beta_s
+    net_end = nkt * i + tau_h + offset
+    stuck_end = omega == 0.0 and -f_neg <= net_end <= f_pos
     t1 = t0 + dt
-    q = 2.0 * math.pi / p.encoder_counts_per_rev
-    noisy = i + p.current_noise_std_a * float(rng.standard_normal())
+    if latency > 0.0:
+        history = _trim_history(history, t1 - latency)
+        theta_seen, current_seen = _delayed(history, t1 - latency)
+    else:
+        theta_seen, current_seen = theta, i
+    noisy = imp.current_gain * current_seen + imp.current_offset_a
+    noisy += p.current_noise_std_a * float(rng.standard_normal())
     r = p.current_resolution_a
     per_sample = 1.0 / (n * full)
     sample = RigSample(
         time_s=t1,
-        angle_rad=q * math.floor(theta / q + 0.5),
+        angle_rad=_angle_reading(p, theta_seen, rng),
         current_a=r * math.floor(noisy / r + 0.5) if r > 0.0 else noisy,
         voltage_v=voltage_int * per_sample,
         true_angle_rad=theta,
@@ -388,8 +518,58 @@ def rig_step(
         friction_torque_nm=friction_int * per_sample,
         stuck=stuck_end,
     )
-    state = RigSimState(time_s=t1, theta_rad=theta, omega_rad_s=omega, current_a=i, stuck=stuck_end)
+    state = RigSimState(
+        time_s=t1,
+        theta_rad=theta,
+        omega_rad_s=omega,
+        current_a=i,
+        stuck=stuck_end,
+        history=tuple(history),
+    )
     return state, sample
+
+
+def _trim_history(history: list, t_seen: float) -> list:
+    """Keep the boundaries from the last one at or before ``t_seen`` on."""
+    first = 0
+    for k in range(len(history) - 1, -1, -1):
+        if history[k][0] <= t_seen + 1e-12:
+            first = k
+            break
+    return history[first:]
+
+
+def _delayed(history: list, t_seen: float) -> tuple[float, float]:
+    """``(θ, i)`` at ``t_seen``: cubic Hermite in ``θ`` (slopes ``θ̇``), linear in ``i``.
+
+    Before the first boundary (the run's start) the bar was at rest in its initial state.
+    """
+    t_a, th_a, w_a, i_a = history[0]
+    if t_seen <= t_a + 1e-12 or len(history) == 1:
+        return th_a, i_a
+    t_b, th_b, w_b, i_b = history[1]
+    span = t_b - t_a
+    x = min(max((t_seen - t_a) / span, 0.0), 1.0)
+    h00 = (1.0 + 2.0 * x) * (1.0 - x) ** 2
+    h10 = x * (1.0 - x) ** 2
+    h01 = x * x * (3.0 - 2.0 * x)
+    h11 = x * x * (x - 1.0)
+    theta = h00 * th_a + h10 * span * w_a + h01 * th_b + h11 * span * w_b
+    return theta, i_a + x * (i_b - i_a)
+
+
+def _angle_reading(p: RigSimParams, theta: float, rng: np.random.Generator) -> float:
+    """What the angle sensor reports for the true ``θ`` (encoder or analogue, see above)."""
+    imp = p.imperfections
+    if imp.angle_noise_std_rad > 0.0:
+        theta = theta + imp.angle_noise_std_rad * float(rng.standard_normal())
+    if imp.angle_sensor == "encoder":
+        q = 2.0 * math.pi / p.encoder_counts_per_rev
+        phase = imp.encoder_phase * q
+        theta = q * math.floor((theta + phase) / q + 0.5) - phase
+    if imp.angle_float32:
+        theta = float(np.float32(theta))
+    return theta
 
 
 _SAMPLE_FIELDS = (

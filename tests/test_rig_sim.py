@@ -422,3 +422,68 @@ def test_simulate_rejects_bad_arrays():
         simulate(rig(), np.zeros((3, 2)), HANDS_OFF, DT, seed=0)
     with pytest.raises(ValueError):
         simulate(rig(), np.array([0.0, np.nan]), HANDS_OFF, DT, seed=0)
+
+
+# --- Imperfections (issue 13, item 8) -----------------------------------------------------
+
+
+def test_sub_sample_latency_equals_a_finer_run_of_the_ideal_rig():
+    """Oracle: the 100 Hz rig with 2.5 ms latency reports θ(t_k − 2.5 ms), which a 400 Hz run
+    of the ideal rig (same held voltage) has on its own grid."""
+    from core.rig_sim import RigImperfections
+
+    rng = np.random.default_rng(3)
+    volts = rng.uniform(-3.0, 3.0, 60)
+    late = rig(imperfections=RigImperfections(measurement_latency_s=0.0025))
+    out = simulate(late, volts, HANDS_OFF, DT, seed=1)
+    fine = simulate(rig(), np.repeat(volts, 4), HANDS_OFF, DT / 4, seed=1)
+    # sample k of the 100 Hz run ends at (k+1) dt; 2.5 ms before is fine sample 4k + 2
+    expected = fine["true_angle_rad"][2::4]
+    np.testing.assert_allclose(out["angle_rad"], expected, atol=1e-9)
+    np.testing.assert_allclose(out["true_angle_rad"], fine["true_angle_rad"][3::4], atol=1e-9)
+
+
+def test_asymmetric_friction_gives_the_analytic_steady_velocities():
+    from core.rig_sim import RigImperfections
+
+    imp = RigImperfections(coulomb_pos_nm=1.9, coulomb_neg_nm=1.5, torque_offset_nm=0.3)
+    for u in (3.0, -3.0):
+        out = simulate(rig(imperfections=imp), np.full(300, u), HANDS_OFF, DT, seed=0)
+        friction = 1.9 if u > 0 else -1.5
+        expected = (PLANT.torque_per_volt * u - friction + 0.3) / PLANT.beta_eq_prime
+        assert out["true_omega_rad_s"][-1] == pytest.approx(expected, rel=1e-9)
+
+
+def test_current_sensor_gain_and_offset_and_float32_analog_angle():
+    from core.rig_sim import RigImperfections
+
+    imp = RigImperfections(
+        current_gain=1.05, current_offset_a=0.2, angle_sensor="analog", angle_float32=True
+    )
+    out = simulate(rig(counts=40000, imperfections=imp), np.full(50, 2.0), HANDS_OFF, DT, seed=0)
+    np.testing.assert_allclose(out["current_a"], 1.05 * out["true_current_a"] + 0.2, atol=1e-12)
+    np.testing.assert_array_equal(out["angle_rad"], out["true_angle_rad"].astype(np.float32))
+
+
+def test_voltage_clip_reports_the_applied_voltage():
+    out = simulate(rig(vlim=12.0, ilim=100.0), np.full(20, 15.0), HANDS_OFF, DT, seed=0)
+    np.testing.assert_allclose(out["voltage_v"], 12.0)
+    np.testing.assert_allclose(out["voltage_command_v"], 15.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"measurement_latency_s": -0.001},
+        {"measurement_latency_s": 0.2},
+        {"coulomb_pos_nm": -1.0},
+        {"current_gain": 0.0},
+        {"angle_sensor": "resolver"},
+        {"encoder_phase": 1.0},
+    ],
+)
+def test_bad_imperfections_raise(kwargs):
+    from core.rig_sim import RigImperfections
+
+    with pytest.raises(ValueError):
+        RigImperfections(**kwargs)

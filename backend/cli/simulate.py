@@ -30,6 +30,13 @@ HELP = "simulate a rig run (open-loop voltage, virtual rider) and write it as RU
 
 DEFAULT_RATE_HZ = 100.0
 MAX_DURATION_S = 3600.0
+SIMULATOR_KEYS = (
+    "encoder_counts_per_rev",
+    "current_noise_std_a",
+    "current_resolution_a",
+    "voltage_limit_v",
+    "current_limit_a",
+)
 
 
 @dataclass(frozen=True)
@@ -131,6 +138,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=10.0,
         help="rider torque of the step/sine scenarios [N m] (default 10, the paper's step)",
     )
+    p.add_argument(
+        "--voltage-gain",
+        type=float,
+        default=1.0,
+        metavar="FACTOR",
+        help="multiply the scenario's voltage (e.g. 5: a 15 V chirp, to drive into saturation)",
+    )
+    p.add_argument(
+        "--rig-sim",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one simulated-rig constant of config/handlebar.toml, [simulator] "
+        f"({', '.join(SIMULATOR_KEYS)}) or [rig_imperfections] (e.g. "
+        "measurement_latency_s=0.005, coulomb_pos_nm=1.9, angle_sensor=analog); repeatable",
+    )
 
 
 def simulate_run_columns(
@@ -155,7 +178,8 @@ def simulate_run_columns(
     out = simulate(rig_sim_params, np.concatenate([[0.0], voltage_v]), rider, dt, seed)
     return {
         "time_s": np.arange(n) * dt,
-        "voltage_v": out["voltage_v"][1:],
+        "voltage_v": voltage_v.copy(),  # what the controller commanded (and would log)
+        "voltage_applied_v": out["voltage_v"][1:],  # the drive's, after saturation
         "angle_rad": out["angle_rad"][:n],
         "current_a": out["current_a"][:n],
         "rider_torque_true_nm": out["rider_torque_nm"][1:],
@@ -166,6 +190,59 @@ def simulate_run_columns(
         "stuck": out["stuck"][:n],
         "voltage_command_v": voltage_v.copy(),
     }
+
+
+def _override_value(text: str) -> object:
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    try:
+        return float(text)
+    except ValueError:
+        return text.strip()
+
+
+def apply_rig_sim_overrides(table: object, overrides: list[str]) -> object:
+    """``table`` (a HandlebarConfig) with ``KEY=VALUE`` overrides of its simulated-rig
+    constants; raises UsageError naming a bad key or value."""
+    from dataclasses import asdict
+    from dataclasses import replace as dc_replace
+
+    from backend.cli import UsageError
+    from backend.inputerror import InputError
+    from backend.rigfile import IMPERFECTION_KEYS, imperfections_from_mapping
+    from core.rig_sim import RigImperfections
+
+    simulator: dict[str, object] = {}
+    imperfect: dict[str, object] = {}
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UsageError(f"--rig-sim {item!r}: expected KEY=VALUE")
+        value = _override_value(raw)
+        if key in SIMULATOR_KEYS:
+            floor_ok = key == "current_noise_std_a" and value == 0.0  # noise may be off
+            bad = isinstance(value, bool) or not isinstance(value, float) or not value > 0.0
+            if bad and not floor_ok:
+                raise UsageError(f"--rig-sim {key} must be a positive number, got {raw!r}")
+            simulator[key] = int(value) if key == "encoder_counts_per_rev" else value
+        elif key in IMPERFECTION_KEYS:
+            imperfect[key] = value
+        else:
+            known = ", ".join((*SIMULATOR_KEYS, *IMPERFECTION_KEYS))
+            raise UsageError(f"--rig-sim: unknown key {key!r} (known: {known})")
+    if imperfect:
+        base = table.imperfections or RigImperfections()
+        merged = {k: v for k, v in asdict(base).items() if v is not None}
+        merged.update(imperfect)
+        try:
+            simulator["imperfections"] = imperfections_from_mapping(
+                merged, Path("--rig-sim"), section="rig_imperfections"
+            )
+        except InputError as exc:
+            raise UsageError(str(exc)) from None
+    return dc_replace(table, **simulator)
 
 
 def _rig_path_beside(out: Path) -> Path:
@@ -213,10 +290,16 @@ def run(args: argparse.Namespace) -> int:
     if n < 2:
         raise UsageError(f"--duration {duration:g} s gives fewer than 2 samples at {rate_hz:g} Hz")
     t = np.arange(n) * dt
-    voltage = np.asarray(scenario.voltage(t, duration), dtype=float)
+    if not math.isfinite(args.voltage_gain):
+        raise UsageError(f"--voltage-gain must be finite, got {args.voltage_gain}")
+    voltage = args.voltage_gain * np.asarray(scenario.voltage(t, duration), dtype=float)
     rider = scenario.rider(float(args.torque_nm))
     rider = dc_replace(rider, start_s=rider.start_s + dt)  # simulated time runs dt ahead of rows
-    sim_params = rig_sim_params_from_config(plant, table)
+    table = apply_rig_sim_overrides(table, args.rig_sim)
+    try:
+        sim_params = rig_sim_params_from_config(plant, table)
+    except ValueError as exc:
+        raise UsageError(f"--rig-sim: {exc}") from None
     columns = simulate_run_columns(sim_params, voltage, rider, dt, seed)
 
     rig_copy = None if args.rig else _rig_path_beside(out)
