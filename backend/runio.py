@@ -94,7 +94,7 @@ class RunData:
 
 def _read_text(path: Path) -> str:
     try:
-        return path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8-sig")  # a UTF-8 BOM (spreadsheets) is dropped
     except FileNotFoundError:
         raise InputError(path, "file not found") from None
     except IsADirectoryError:
@@ -313,10 +313,27 @@ def write_run_csv(
 
 PARAMS_FORMAT = "countersteer-params/1"
 METHODS = ("adaptive", "lsq", "output-error")
+MANUAL_METHOD = "manual"  # a hand-written file (values only)
 VALUE_KEYS = ("inertia_kg_m2", "viscous_nm_s_per_rad", "coulomb_nm")
 STD_KEYS = ("inertia_std_kg_m2", "viscous_std_nm_s_per_rad", "coulomb_std_nm")
+# Added by issue 13 (optional on reading; old readers ignore nothing they did not know):
+# dry friction by direction (coulomb_nm is their mean), the command→measurement delay.
+EXTRA_VALUE_KEYS = ("coulomb_pos_nm", "coulomb_neg_nm", "delay_s")
+EXTRA_STD_KEYS = ("coulomb_pos_std_nm", "coulomb_neg_std_nm", "delay_std_s")
+FLAG_KEYS = (*VALUE_KEYS, *EXTRA_VALUE_KEYS)
+REASONS_KEY = "not_well_determined_because"
 _ESTIMATE_KEYS = (*VALUE_KEYS, *STD_KEYS, "well_determined", "fit")
+_OPTIONAL_KEYS = (*EXTRA_VALUE_KEYS, *EXTRA_STD_KEYS, REASONS_KEY)
 _TOP_KEYS = ("format", "method", *_ESTIMATE_KEYS)
+# core.identification's parameter names → PARAMS.json value keys
+_CORE_TO_KEY = {
+    "J_eq": "inertia_kg_m2",
+    "beta_eq_prime": "viscous_nm_s_per_rad",
+    "beta_s": "coulomb_nm",
+    "coulomb_pos": "coulomb_pos_nm",
+    "coulomb_neg": "coulomb_neg_nm",
+    "delay": "delay_s",
+}
 
 
 @dataclass(frozen=True)
@@ -336,10 +353,23 @@ class ParamsEstimate:
     coulomb_std_nm: float | None
     well_determined: Mapping[str, bool]
     fit: Mapping[str, Any] = field(default_factory=dict)
+    coulomb_pos_nm: float | None = None  # None: coulomb_nm (symmetric)
+    coulomb_neg_nm: float | None = None
+    delay_s: float = 0.0
+    coulomb_pos_std_nm: float | None = None
+    coulomb_neg_std_nm: float | None = None
+    delay_std_s: float | None = None
+    not_well_determined_because: Mapping[str, str] = field(default_factory=dict)
 
     def plant_kwargs(self) -> dict[str, float]:
         """Keyword arguments of ``RigConstants.plant(...)``."""
         return {key: getattr(self, key) for key in VALUE_KEYS}
+
+    def friction_nm(self) -> tuple[float, float]:
+        """``(f₊, f₋)``: dry friction turning positive and negative [N m]."""
+        pos = self.coulomb_nm if self.coulomb_pos_nm is None else self.coulomb_pos_nm
+        neg = self.coulomb_nm if self.coulomb_neg_nm is None else self.coulomb_neg_nm
+        return float(pos), float(neg)
 
 
 @dataclass(frozen=True)
@@ -360,7 +390,16 @@ def _finite_or_none(value: float | None) -> float | None:
 def estimate_to_jsonable(est: ParamsEstimate) -> dict[str, Any]:
     out: dict[str, Any] = {key: float(getattr(est, key)) for key in VALUE_KEYS}
     out.update({key: _finite_or_none(getattr(est, key)) for key in STD_KEYS})
-    out["well_determined"] = {key: bool(est.well_determined[key]) for key in VALUE_KEYS}
+    pos, neg = est.friction_nm()
+    out["coulomb_pos_nm"], out["coulomb_neg_nm"] = pos, neg
+    out["delay_s"] = float(est.delay_s)
+    out.update({key: _finite_or_none(getattr(est, key)) for key in EXTRA_STD_KEYS})
+    out["well_determined"] = {key: bool(est.well_determined.get(key, False)) for key in FLAG_KEYS}
+    out[REASONS_KEY] = {
+        key: str(est.not_well_determined_because[key])
+        for key in FLAG_KEYS
+        if key in est.not_well_determined_because
+    }
     out["fit"] = dict(est.fit)
     return out
 
@@ -411,7 +450,12 @@ def _json_line(text: str, key: str) -> int | None:
 
 
 def _estimate_from_json(
-    path: Path, text: str, obj: Any, where: str, allowed: Sequence[str]
+    path: Path,
+    text: str,
+    obj: Any,
+    where: str,
+    allowed: Sequence[str],
+    required: Sequence[str] = _ESTIMATE_KEYS,
 ) -> ParamsEstimate:
     if not isinstance(obj, dict):
         raise InputError(path, f"{where} must be a JSON object", _json_line(text, where))
@@ -420,12 +464,12 @@ def _estimate_from_json(
         raise InputError(
             path, f"unknown key {unknown[0]!r} in {where}", _json_line(text, unknown[0])
         )
-    missing = [key for key in allowed if key not in obj]
+    missing = [key for key in required if key not in obj]
     if missing:
         raise InputError(path, f"missing key {missing[0]!r} in {where}")
 
     def number(key: str, *, positive: bool, nullable: bool) -> float | None:
-        value = obj[key]
+        value = obj.get(key)
         if value is None and nullable:
             return None
         ok = isinstance(value, int | float) and not isinstance(value, bool)
@@ -435,24 +479,43 @@ def _estimate_from_json(
             extra = " or null" if nullable else ""
             raise InputError(
                 path,
-                f"{where}: {key} must be {kind} finite number{extra}, got {value!r}",
+                f"{where}: {key} must be {kind} finite number{extra}, got {_plain(value)}",
                 _json_line(text, key),
             )
         return float(value)
 
-    well = obj["well_determined"]
+    well = obj.get("well_determined", {})
     if (
         not isinstance(well, dict)
-        or sorted(well) != sorted(VALUE_KEYS)
+        or any(key not in FLAG_KEYS for key in well)
+        or ("well_determined" in required and any(key not in well for key in VALUE_KEYS))
         or not all(isinstance(v, bool) for v in well.values())
     ):
         raise InputError(
             path,
-            f"{where}: well_determined must map {', '.join(VALUE_KEYS)} to true/false",
+            f"{where}: well_determined must map {', '.join(VALUE_KEYS)} (and optionally "
+            f"{', '.join(EXTRA_VALUE_KEYS)}) to true/false",
             _json_line(text, "well_determined"),
         )
-    if not isinstance(obj["fit"], dict):
+    fit = obj.get("fit", {})
+    if not isinstance(fit, dict):
         raise InputError(path, f"{where}: fit must be a JSON object", _json_line(text, "fit"))
+    reasons = obj.get(REASONS_KEY, {})
+    if not isinstance(reasons, dict) or not all(
+        key in FLAG_KEYS and isinstance(v, str) for key, v in reasons.items()
+    ):
+        raise InputError(
+            path,
+            f"{where}: {REASONS_KEY} must map parameter keys to text",
+            _json_line(text, REASONS_KEY),
+        )
+    delay = number("delay_s", positive=False, nullable=True)
+    if delay is not None and delay > 0.1:
+        raise InputError(
+            path,
+            f"{where}: delay_s must be at most 0.1 s, got {_plain(delay)}",
+            _json_line(text, "delay_s"),
+        )
     return ParamsEstimate(
         inertia_kg_m2=number("inertia_kg_m2", positive=True, nullable=False),
         viscous_nm_s_per_rad=number("viscous_nm_s_per_rad", positive=False, nullable=False),
@@ -460,13 +523,36 @@ def _estimate_from_json(
         inertia_std_kg_m2=number("inertia_std_kg_m2", positive=False, nullable=True),
         viscous_std_nm_s_per_rad=number("viscous_std_nm_s_per_rad", positive=False, nullable=True),
         coulomb_std_nm=number("coulomb_std_nm", positive=False, nullable=True),
-        well_determined=dict(well),
-        fit=dict(obj["fit"]),
+        well_determined={key: bool(well.get(key, False)) for key in FLAG_KEYS},
+        fit=dict(fit),
+        coulomb_pos_nm=number("coulomb_pos_nm", positive=False, nullable=True),
+        coulomb_neg_nm=number("coulomb_neg_nm", positive=False, nullable=True),
+        delay_s=delay if delay is not None else 0.0,
+        coulomb_pos_std_nm=number("coulomb_pos_std_nm", positive=False, nullable=True),
+        coulomb_neg_std_nm=number("coulomb_neg_std_nm", positive=False, nullable=True),
+        delay_std_s=number("delay_std_s", positive=False, nullable=True),
+        not_well_determined_because=dict(reasons),
     )
 
 
+def _plain(value: Any) -> str:
+    """A value for a message: plain numbers (never ``np.float64(...)``), JSON otherwise."""
+    if isinstance(value, bool) or value is None:
+        return json.dumps(value)
+    if isinstance(value, int | float | np.floating | np.integer):
+        return f"{float(value):.6g}"
+    return repr(value)
+
+
 def read_params_json(path: str | Path) -> ParamsFile:
-    """Read a PARAMS.json strictly (see :func:`params_to_jsonable` for the layout)."""
+    """Read a PARAMS.json (see :func:`params_to_jsonable` for the layout).
+
+    Strict about what is there (unknown keys, wrong types, non-physical values are errors),
+    lenient about what a person leaves out: a hand-written file with just
+    ``inertia_kg_m2``, ``viscous_nm_s_per_rad``, ``coulomb_nm`` (optionally
+    ``coulomb_pos_nm``, ``coulomb_neg_nm``, ``delay_s``, the standard errors) is accepted,
+    ``method`` then defaults to ``"manual"`` and ``format`` may be left out.
+    """
     path = Path(path)
     text = _read_text(path)
     try:
@@ -475,23 +561,33 @@ def read_params_json(path: str | Path) -> ParamsFile:
         raise InputError(path, f"not valid JSON: {exc.msg}", exc.lineno) from None
     if not isinstance(obj, dict):
         raise InputError(path, "must be a JSON object", 1)
-    if obj.get("format") != PARAMS_FORMAT:
+    if "format" in obj and obj.get("format") != PARAMS_FORMAT:
         raise InputError(
             path,
             f"format must be {PARAMS_FORMAT!r}, got {obj.get('format')!r}",
             _json_line(text, "format"),
         )
-    method = obj.get("method")
-    if method not in METHODS:
+    method = obj.get("method", MANUAL_METHOD)
+    if method not in (*METHODS, MANUAL_METHOD):
         raise InputError(
             path,
-            f"method must be one of {', '.join(METHODS)}, got {method!r}",
+            f"method must be one of {', '.join((*METHODS, MANUAL_METHOD))}, got {method!r}",
             _json_line(text, "method"),
         )
+    # an identify-written file (it has a format) keeps its full layout; a hand-written one
+    # needs only the three values
+    written = "format" in obj and method != MANUAL_METHOD
     top = {key: value for key, value in obj.items() if key not in METHODS}
-    values = _estimate_from_json(path, text, top, "the top level", _TOP_KEYS)
+    values = _estimate_from_json(
+        path,
+        text,
+        top,
+        "the top level",
+        (*_TOP_KEYS, *_OPTIONAL_KEYS),
+        required=_ESTIMATE_KEYS if written else VALUE_KEYS,
+    )
     methods = {
-        name: _estimate_from_json(path, text, obj[name], name, _ESTIMATE_KEYS)
+        name: _estimate_from_json(path, text, obj[name], name, (*_ESTIMATE_KEYS, *_OPTIONAL_KEYS))
         for name in METHODS
         if name in obj
     }
@@ -536,6 +632,13 @@ def estimate_from_result(result: MethodResult) -> ParamsEstimate:
         ("error_budget", error_budget(result)),
     ):
         fit[name] = {key: _json_value(float(v)) for key, v in zip(VALUE_KEYS, values, strict=True)}
+    fit["self_check_bias"]["asymmetry_nm"] = _json_value(float(result.extra_bias[0]))
+    fit["self_check_bias"]["delay_s"] = _json_value(float(result.extra_bias[1]))
+    pos_std, neg_std = result.coulomb_std_nm()
+    flags = dict(zip(VALUE_KEYS, result.well_determined, strict=True))
+    flags["coulomb_pos_nm"] = bool(result.extra_well_determined.get("coulomb_pos", False))
+    flags["coulomb_neg_nm"] = bool(result.extra_well_determined.get("coulomb_neg", False))
+    flags["delay_s"] = bool(result.extra_well_determined.get("delay", False))
     return ParamsEstimate(
         inertia_kg_m2=float(result.p[0]),
         viscous_nm_s_per_rad=float(result.p[1]),
@@ -543,8 +646,17 @@ def estimate_from_result(result: MethodResult) -> ParamsEstimate:
         inertia_std_kg_m2=std[0],
         viscous_std_nm_s_per_rad=std[1],
         coulomb_std_nm=std[2],
-        well_determined=dict(zip(VALUE_KEYS, result.well_determined, strict=True)),
+        well_determined=flags,
         fit=fit,
+        coulomb_pos_nm=float(result.coulomb_pos_nm),
+        coulomb_neg_nm=float(result.coulomb_neg_nm),
+        delay_s=float(result.delay_s),
+        coulomb_pos_std_nm=_finite_or_none(pos_std),
+        coulomb_neg_std_nm=_finite_or_none(neg_std),
+        delay_std_s=_finite_or_none(float(result.extra_std[1])),
+        not_well_determined_because={
+            _CORE_TO_KEY[name]: text for name, text in result.reasons.items()
+        },
     )
 
 

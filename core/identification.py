@@ -200,6 +200,15 @@ class RegressorOptions:
         paper's eq. (7) exactly.
     settle_s : float or None
         Samples before this time are dropped (filter start-up); ``None``: ``6/(ζω_c)``.
+    delay_s : float
+        Command→measurement delay [s]: the voltage is delayed by it (sub-sample exact, the
+        held voltage changing inside the sample) before it enters the target.
+    asymmetric_friction : bool
+        Add the column ``H[m]`` (moving indicator): dry friction ``β_s sgn + Δ_s`` while
+        moving, i.e. ``f₊ = β_s + Δ_s``, ``f₋ = β_s − Δ_s`` (a constant torque offset is the
+        same thing while moving, and while stuck too: it only shifts the static band).
+    exclude : ndarray of bool or None
+        Samples to leave out of the fit (saturated drive), by sample index.
     """
 
     cutoff_hz: float | None = None
@@ -207,6 +216,9 @@ class RegressorOptions:
     velocity_deadband_rad_s: float | None = None
     include_inductance: bool = True
     settle_s: float | None = None
+    delay_s: float = 0.0
+    asymmetric_friction: bool = True
+    exclude: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -217,8 +229,9 @@ class Regressor:
     ----------
     time_s : ndarray, shape (n,)
         Times of the kept samples [s] (``k dt``).
-    phi : ndarray, shape (n, 3)
-        ``H[θ̈_h], H[θ̇_h], H[sign(θ̇_h) m]`` [rad/s², rad/s, 1].
+    phi : ndarray, shape (n, 3) or (n, 4)
+        ``H[θ̈_h], H[θ̇_h], H[sign(θ̇_h) m]`` [rad/s², rad/s, 1], and ``H[m]`` with
+        asymmetric friction.
     tau_ref : ndarray, shape (n,)
         Filtered target torque [N m].
     moving_fraction : float
@@ -266,6 +279,36 @@ def _lfilter_ss(Ad: np.ndarray, b_prev: np.ndarray, b_now: np.ndarray, y: np.nda
     return signal.lfilter(num[0], den, y)
 
 
+def _delayed_zoh_filter(
+    A: np.ndarray, B: np.ndarray, dt: float, u: np.ndarray, m_held: np.ndarray, delay_s: float
+) -> np.ndarray:
+    """First state of ``ẋ = A x + B (m̄ u)(t − d)``, sampled, the input held per sample.
+
+    With ``d = m dt + f dt``: over the sample ``[t_k, t_{k+1})`` the delayed input is
+    ``v_{k−m−1}`` for ``f dt``, then ``v_{k−m}``, so
+    ``x_{k+1} = Φ(dt) x_k + Φ((1−f)dt) Γ(f dt) v_{k−m−1} + Γ((1−f)dt) v_{k−m}``: exact.
+    The moving mask ``m̄`` stays on the measurement's clock (it is the measured motion).
+    """
+    if not (math.isfinite(delay_s) and delay_s >= 0.0):
+        raise ValueError(f"delay_s must be >= 0, got {delay_s!r}")
+    n_states = A.shape[0]
+    Ad, Bd = zoh(A, B, dt)
+    whole = math.floor(delay_s / dt + 1e-12)
+    frac = delay_s / dt - whole
+    u_late = np.concatenate([np.zeros(whole), u])[: u.size]  # u_{k-m}
+    if frac < 1e-9:
+        return _lfilter_ss(Ad, Bd[:, 0], np.zeros(n_states), u_late * m_held)
+    _, B1 = zoh(A, B, frac * dt)
+    A2, B2 = zoh(A, B, (1.0 - frac) * dt)
+    b_early = (A2 @ B1)[:, 0]
+    b_late = B2[:, 0]
+    u_early = np.concatenate([[0.0], u_late[:-1]])  # u_{k-m-1}
+    # x_{k+1} = Ad x_k + b_early ue_k + b_late ul_k, as x_k = Ad x_{k-1} + b_prev y_{k-1} ...
+    return _lfilter_ss(Ad, b_early, np.zeros(n_states), u_early * m_held) + _lfilter_ss(
+        Ad, b_late, np.zeros(n_states), u_late * m_held
+    )
+
+
 def build_regressor(
     run: SampledRun, motor: MotorConstants, options: RegressorOptions = RegressorOptions()
 ) -> Regressor:
@@ -309,8 +352,7 @@ def build_regressor(
     else:
         A = np.array([[0.0, 1.0], [-w * w, -2 * z * w]])
         B = np.array([0.0, w * w])
-    Ad, Bd = zoh(A, B, dt)
-    tau_ref = motor.torque_per_volt * _lfilter_ss(Ad, Bd[:, 0], np.zeros(A.shape[0]), u * m_held)
+    tau_ref = motor.torque_per_volt * _delayed_zoh_filter(A, B, dt, u, m_held, options.delay_s)
     if options.include_inductance:
         Ae, be_prev, be_now = triangle_hold(np.array([[-1.0 / tau_e]]), np.array([1.0 / tau_e]), dt)
         tau_ref = tau_ref + motor.back_emf_damping * tau_e * _lfilter_ss(
@@ -319,12 +361,21 @@ def build_regressor(
 
     settle = options.settle_s if options.settle_s is not None else 6.0 / (z * w)
     keep = np.arange(n) * dt >= settle
+    if options.exclude is not None:
+        # a left-out sample spoils the filtered signals over the filter's memory
+        bad = np.convolve(
+            np.asarray(options.exclude, dtype=float), np.ones(max(1, round(settle / dt))), "full"
+        )[:n]
+        keep &= bad == 0.0
     if keep.sum() < 10:
         raise ValueError(
             f"run too short: {n * dt:.3g} s leaves fewer than 10 samples after the filter's "
             f"{settle:.3g} s settling time"
         )
-    phi = np.column_stack([ddtheta_f, dtheta_f, sgn_f])[keep]
+    columns = [ddtheta_f, dtheta_f, sgn_f]
+    if options.asymmetric_friction:
+        columns.append(filter_signal(svf, m)[0])
+    phi = np.column_stack(columns)[keep]
     return Regressor(
         time_s=(np.arange(n) * dt)[keep],
         phi=phi,
@@ -349,7 +400,8 @@ class ConvergenceHistory:
 
 @dataclass(frozen=True, eq=False)
 class MethodResult:
-    """One method's estimate of ``p = [J_eq, β'_eq, β_s]`` (eq. 8).
+    """One method's estimate of ``p = [J_eq, β'_eq, β_s]`` (eq. 8), the friction asymmetry
+    and the command→measurement delay.
 
     Attributes
     ----------
@@ -370,6 +422,20 @@ class MethodResult:
         Fit quality figures (floats, ints).
     history : ConvergenceHistory or None
         Adaptive method only.
+    asymmetry_nm : float
+        ``Δ_s``: ``f₊ = β_s + Δ_s`` turning positive, ``f₋ = β_s − Δ_s`` negative [N m]
+        (``β_s`` is their mean). A constant torque offset is indistinguishable from it.
+    delay_s : float
+        Command→measurement delay used [s] (fitted when ``delay_fitted``).
+    extra_std, extra_bias : ndarray, shape (2,)
+        1-σ and self-check bias of ``[Δ_s, delay_s]``.
+    friction_cov : ndarray, shape (2, 2)
+        Covariance of ``[β_s, Δ_s]`` (for the σ of ``f₊, f₋``).
+    extra_well_determined : dict
+        ``"coulomb_pos"``, ``"coulomb_neg"``, ``"delay"`` → bool.
+    reasons : dict
+        Parameter name (``J_eq``, ``beta_eq_prime``, ``beta_s``, ``coulomb_pos``,
+        ``coulomb_neg``, ``delay``) → why it is not well determined (absent: it is).
     """
 
     method: str
@@ -380,6 +446,31 @@ class MethodResult:
     well_determined: tuple[bool, bool, bool]
     fit: Mapping[str, float]
     history: ConvergenceHistory | None = None
+    asymmetry_nm: float = 0.0
+    delay_s: float = 0.0
+    extra_std: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    extra_bias: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    friction_cov: np.ndarray = field(default_factory=lambda: np.full((2, 2), np.nan))
+    delay_fitted: bool = False
+    extra_well_determined: Mapping[str, bool] = field(default_factory=dict)
+    reasons: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def coulomb_pos_nm(self) -> float:
+        """``f₊ = β_s + Δ_s``: dry friction turning positive [N m]."""
+        return float(self.p[2] + self.asymmetry_nm)
+
+    @property
+    def coulomb_neg_nm(self) -> float:
+        """``f₋ = β_s − Δ_s``: dry friction turning negative [N m]."""
+        return float(self.p[2] - self.asymmetry_nm)
+
+    def coulomb_std_nm(self) -> tuple[float, float]:
+        """1-σ of ``f₊, f₋`` from the covariance of ``[β_s, Δ_s]``."""
+        c = self.friction_cov
+        pos = c[0, 0] + c[1, 1] + 2.0 * c[0, 1]
+        neg = c[0, 0] + c[1, 1] - 2.0 * c[0, 1]
+        return float(math.sqrt(max(pos, 0.0))), float(math.sqrt(max(neg, 0.0)))
 
     @property
     def J_eq(self) -> float:
@@ -464,16 +555,17 @@ def lsq_fit(reg: Regressor) -> MethodResult:
     Standard errors: ``σ² (ΦᵀΦ)⁻¹`` with ``σ²`` the residual variance is valid for white
     residuals only; the filtered residuals are correlated over the filter's memory, so the
     reported ``std`` is the Newey-West sandwich (``fit["naive_std_*"]`` keeps the textbook
-    one for comparison).
+    one for comparison). With the asymmetry column the fourth coefficient is ``Δ_s``.
     """
     scale = np.sqrt(np.mean(reg.phi**2, axis=0))
     scale[scale == 0.0] = 1.0
     q, *_ = np.linalg.lstsq(reg.phi / scale, reg.tau_ref, rcond=None)
-    p = q / scale
-    r = reg.tau_ref - reg.phi @ p
+    p_all = q / scale
+    r = reg.tau_ref - reg.phi @ p_all
     cov, lag = _sandwich_covariance(reg.phi, r)
-    std = np.sqrt(np.abs(np.diag(cov)))
+    std_all = np.sqrt(np.abs(np.diag(cov)))
     naive = _naive_std(reg.phi, r)
+    p, std = p_all[:3], std_all[:3]
     unconverged = np.zeros(3)  # closed form
     fit: dict[str, float] = {
         "residual_rms_nm": float(np.sqrt(np.mean(r**2))),
@@ -484,8 +576,8 @@ def lsq_fit(reg: Regressor) -> MethodResult:
         "cutoff_hz": reg.cutoff_hz,
         "moving_fraction": reg.moving_fraction,
     }
-    for name, s in zip(PARAMETER_NAMES, naive, strict=True):
-        fit[f"naive_std_{name}"] = float(s)
+    for name, s_ in zip(PARAMETER_NAMES, naive, strict=False):
+        fit[f"naive_std_{name}"] = float(s_)
     return MethodResult(
         method="lsq",
         p=p,
@@ -494,7 +586,21 @@ def lsq_fit(reg: Regressor) -> MethodResult:
         unconverged=unconverged,
         well_determined=well_determined(p, std, _UNCHECKED, unconverged),
         fit=fit,
+        **_asymmetry_fields(p_all, cov),
     )
+
+
+def _asymmetry_fields(p_all: np.ndarray, cov: np.ndarray) -> dict[str, Any]:
+    """``asymmetry_nm``, its std and the ``[β_s, Δ_s]`` covariance from a 3- or 4-vector."""
+    if p_all.size < 4:
+        c = np.zeros((2, 2))
+        c[0, 0] = cov[2, 2]
+        return {"asymmetry_nm": 0.0, "extra_std": np.array([0.0, np.nan]), "friction_cov": c}
+    return {
+        "asymmetry_nm": float(p_all[3]),
+        "extra_std": np.array([math.sqrt(abs(cov[3, 3])), np.nan]),
+        "friction_cov": cov[np.ix_([2, 3], [2, 3])].copy(),
+    }
 
 
 # --------------------------------------------------------------------- adaptive (eq. 9)
@@ -528,13 +634,19 @@ class AdaptiveGradientParams:
 
     def __post_init__(self) -> None:
         K = np.asarray(self.gain_matrix, dtype=float)
-        if K.shape != (3, 3) or not np.allclose(K, K.T) or np.any(np.linalg.eigvalsh(K) <= 0):
-            raise ValueError("gain_matrix must be a symmetric positive definite 3x3 matrix")
+        n = K.shape[0] if K.ndim == 2 else 0
+        if (
+            n not in (3, 4)
+            or K.shape != (n, n)
+            or not np.allclose(K, K.T)
+            or np.any(np.linalg.eigvalsh(K) <= 0)
+        ):
+            raise ValueError("gain_matrix must be a symmetric positive definite 3x3 or 4x4 matrix")
         lo, hi, p0 = (
             np.asarray(v, dtype=float) for v in (self.lower_bounds, self.upper_bounds, self.p0)
         )
-        if lo.shape != (3,) or hi.shape != (3,) or p0.shape != (3,):
-            raise ValueError("p0, lower_bounds and upper_bounds must have 3 entries")
+        if lo.shape != (n,) or hi.shape != (n,) or p0.shape != (n,):
+            raise ValueError(f"p0, lower_bounds and upper_bounds must have {n} entries")
         if not (lo[0] > 0.0 and np.all(lo < hi)):
             raise ValueError("need 0 < lower_bounds[0] and lower_bounds < upper_bounds")
 
@@ -548,7 +660,7 @@ class AdaptiveState:
 
 
 def default_adaptive_params(
-    p_scale: Sequence[float] = (0.04, 14.0, 1.7), time_constant_s: float = 0.25
+    p_scale: Sequence[float] = (0.04, 14.0, 1.7, 1.7), time_constant_s: float = 0.25
 ) -> AdaptiveGradientParams:
     """Defaults for eq. (9), in the units of ``p`` (config may override ``gain_matrix``).
 
@@ -568,15 +680,21 @@ def default_adaptive_params(
     ``[10⁻⁶, 10]`` kg m², ``β'_eq`` in ``[0, 10³]``, ``β_s`` in ``[0, 10²]``.
     """
     s = np.asarray(p_scale, dtype=float)
-    if s.shape != (3,) or np.any(s <= 0):
-        raise ValueError("p_scale must be three positive numbers")
+    if s.shape not in ((3,), (4,)) or np.any(s <= 0):
+        raise ValueError("p_scale must be three (or four, with the asymmetry) positive numbers")
     if not (math.isfinite(time_constant_s) and time_constant_s > 0.0):
         raise ValueError("time_constant_s must be positive")
+    p0 = s.copy()
+    lower, upper = [1e-6, 0.0, 0.0], [10.0, 1e3, 1e2]
+    if s.size == 4:  # the asymmetry Δ_s starts at 0, either sign
+        p0[3] = 0.0
+        lower.append(-1e2)
+        upper.append(1e2)
     return AdaptiveGradientParams(
         gain_matrix=np.diag(s**2) / time_constant_s,
-        p0=s.copy(),
-        lower_bounds=np.array([1e-6, 0.0, 0.0]),
-        upper_bounds=np.array([10.0, 1e3, 1e2]),
+        p0=p0,
+        lower_bounds=np.array(lower),
+        upper_bounds=np.array(upper),
     )
 
 
@@ -644,7 +762,14 @@ def adaptive_fit(
     """
     if passes < 1:
         raise ValueError(f"passes must be >= 1, got {passes}")
-    params = params if params is not None else default_adaptive_params()
+    if params is None:
+        scales = (0.04, 14.0, 1.7, 1.7)[: reg.phi.shape[1]]
+        params = default_adaptive_params(scales)
+    if params.p0.size != reg.phi.shape[1]:
+        raise ValueError(
+            f"adaptive parameters have {params.p0.size} entries, the regression "
+            f"{reg.phi.shape[1]} columns"
+        )
     state = adaptive_initial_state(params)
     dt = reg.dt
     times, ps = [], []
@@ -659,11 +784,12 @@ def adaptive_fit(
             if k % history_every == 0:
                 times.append(k_pass * span + reg.time_s[k] - reg.time_s[0])
                 ps.append(state.p)
-    p = state.p
-    unconverged = p - previous
-    r = reg.tau_ref - reg.phi @ p
+    p_all = state.p
+    unconverged = (p_all - previous)[:3]
+    r = reg.tau_ref - reg.phi @ p_all
     cov, _ = _sandwich_covariance(reg.phi, r)
-    std = np.sqrt(np.abs(np.diag(cov)))
+    p = p_all[:3]
+    std = np.sqrt(np.abs(np.diag(cov)))[:3]
     fit = {
         "residual_rms_nm": float(np.sqrt(np.mean(r**2))),
         "r_squared": float(1.0 - (r @ r) / max(float(reg.tau_ref @ reg.tau_ref), 1e-300)),
@@ -679,7 +805,8 @@ def adaptive_fit(
         unconverged=unconverged,
         well_determined=well_determined(p, std, _UNCHECKED, unconverged),
         fit=fit,
-        history=ConvergenceHistory(time_s=np.array(times), p=np.array(ps)),
+        history=ConvergenceHistory(time_s=np.array(times), p=np.array(ps)[:, :3]),
+        **_asymmetry_fields(p_all, cov),
     )
 
 
@@ -696,24 +823,126 @@ class ModelRun:
     stuck: np.ndarray
 
 
-_LEVELS = 10  # events are bisected to dt / 2**10, then placed by linear interpolation
+_LEVELS = 10  # events are bisected to h / 2**10, then placed by linear interpolation
 
 
-def _tables(plant: HandlebarParams, dt: float) -> tuple[list[tuple[float, ...]], list[float]]:
-    """Exact transitions over ``dt / 2^j``: moving (12 floats) and stuck (``exp(-R τ/L)``).
+def _tables(plant: HandlebarParams, h: float) -> tuple[list[tuple[float, ...]], list[float]]:
+    """Exact transitions over ``h / 2^j``: moving (12 floats) and stuck (``exp(-R τ/L)``).
 
     One ``expm`` at the finest level, then doubling: ``Ad(2τ) = Ad(τ)²``,
     ``Bd(2τ) = Ad(τ) Bd(τ) + Bd(τ)`` (exact for held inputs).
     """
     A_n, B_n = nominal_model(plant)
-    Ad, Bd = zoh(A_n, B_n[:, 1:], dt / 2**_LEVELS)  # inputs [u, τ_sp]; no rider torque
+    Ad, Bd = zoh(A_n, B_n[:, 1:], h / 2**_LEVELS)  # inputs [u, τ_sp]; no rider torque
     moving = []
     for _ in range(_LEVELS + 1):
         moving.append(tuple(float(v) for v in np.hstack([Ad[:, :2], Bd]).ravel()))
         Ad, Bd = Ad @ Ad, Ad @ Bd + Bd
-    moving.reverse()  # index j: step dt / 2^j
-    stuck = [math.exp(-plant.R * dt / 2**j / plant.L) for j in range(_LEVELS + 1)]
+    moving.reverse()  # index j: step h / 2^j
+    stuck = [math.exp(-plant.R * h / 2**j / plant.L) for j in range(_LEVELS + 1)]
     return moving, stuck
+
+
+def _advance(
+    w: float,
+    i: float,
+    th: float,
+    u: float,
+    tables: tuple[list[tuple[float, ...]], list[float]],
+    nkt: float,
+    R: float,
+    f_pos: float,
+    f_neg: float,
+) -> tuple[float, float, float]:
+    """Advance ``(θ̇, i, θ)`` over one held-voltage piece (the tables' ``h``), stick-slip exact.
+
+    Dry friction ``f_pos`` turning positive, ``f_neg`` turning negative: stuck while
+    ``−f_neg ≤ N_1 k_t i ≤ f_pos``. An event (velocity zero, break-away) is bisected to
+    ``h / 2^10`` and placed inside that piece by linear interpolation, which keeps the output
+    continuous in the parameters (the output-error fit differentiates it numerically).
+    """
+    moving_tab, stuck_tab = tables
+    has_friction = f_pos > 0.0 or f_neg > 0.0
+
+    def mode(w: float, i: float) -> tuple[bool, float]:
+        if w != 0.0:
+            return False, (1.0 if w > 0.0 else -1.0)
+        net = nkt * i
+        if -f_neg <= net <= f_pos:
+            return True, 0.0
+        return False, (1.0 if net > 0.0 else -1.0)
+
+    full = 1 << _LEVELS
+    remaining, j, searching = full, 0, False
+    while remaining > 0:
+        chunk = full >> j
+        while chunk > remaining:
+            j += 1
+            chunk >>= 1
+        stuck_now, direction = mode(w, i)
+        if stuck_now:
+            e = stuck_tab[j]
+            i_new = e * i + (1.0 - e) * u / R
+            event = not (-f_neg <= nkt * i_new <= f_pos)
+            w_new, th_new = 0.0, th
+        else:
+            a00, a01, b0u, b0s, a10, a11, b1u, b1s, a20, a21, b2u, b2s = moving_tab[j]
+            ts = f_pos if direction > 0.0 else -f_neg
+            w_new = a00 * w + a01 * i + b0u * u + b0s * ts
+            i_new = a10 * w + a11 * i + b1u * u + b1s * ts
+            th_new = th + a20 * w + a21 * i + b2u * u + b2s * ts
+            event = has_friction and w_new * direction <= 0.0
+        if event and j < _LEVELS:
+            j += 1
+            searching = True
+            continue
+        if not event:
+            w, i, th = w_new, i_new, th_new
+            remaining -= chunk
+            if searching and j < _LEVELS:
+                j += 1
+            continue
+        # The event lies inside this finest piece: place it by linear interpolation.
+        row = moving_tab[j]
+        if stuck_now:
+            target = f_pos if nkt * i_new > 0.0 else -f_neg
+            f = (target / nkt - i) / (i_new - i) if i_new != i else 1.0
+            i = i + f * (i_new - i)
+            direction = 1.0 if target > 0.0 else -1.0
+            rest = 1.0 - f
+            ts = f_pos if direction > 0.0 else -f_neg
+            dw = row[1] * i + row[2] * u + row[3] * ts  # from w = 0
+            di = row[5] * i + row[6] * u + row[7] * ts - i
+            dth = row[9] * i + row[10] * u + row[11] * ts
+            w = rest * dw
+            i = i + rest * di
+            th = th + rest * dth
+            if w * direction < 0.0:
+                w = 0.0
+        else:
+            f = w / (w - w_new) if w != w_new else 1.0
+            i = i + f * (i_new - i)
+            th = th + f * (th_new - th)
+            rest = 1.0 - f
+            stuck_after, direction = mode(0.0, i)
+            w = 0.0
+            if stuck_after:
+                e = stuck_tab[j]
+                i = i + rest * ((e - 1.0) * i + (1.0 - e) * u / R)
+            else:
+                ts = f_pos if direction > 0.0 else -f_neg
+                dw = row[2] * u + row[1] * i + row[3] * ts
+                di = row[5] * i + row[6] * u + row[7] * ts - i
+                dth = row[9] * i + row[10] * u + row[11] * ts
+                w = rest * dw
+                i = i + rest * di
+                th = th + rest * dth
+                if w * direction < 0.0:
+                    w = 0.0
+        remaining -= chunk
+        searching = False
+        j = 0
+    return w, i, th
 
 
 def simulate_model(
@@ -723,6 +952,10 @@ def simulate_model(
     theta0_rad: float = 0.0,
     omega0_rad_s: float = 0.0,
     current0_a: float = 0.0,
+    *,
+    coulomb_pos_nm: float | None = None,
+    coulomb_neg_nm: float | None = None,
+    delay_s: float = 0.0,
 ) -> ModelRun:
     """Simulate eq. (6) with stick-slip dry friction, voltage held per sample, rider hands off.
 
@@ -730,134 +963,64 @@ def simulate_model(
     ----------
     plant : HandlebarParams
     voltage_v : ndarray, shape (n,)
-        ``u_k`` held over ``[t_k, t_{k+1})`` [V].
+        ``u_k`` held over ``[t_k, t_{k+1})`` [V] (0 before ``t_0``).
     dt : float
         Sample time [s].
     theta0_rad, omega0_rad_s, current0_a : float
-        State at ``t_0``.
+        State at the first measurement.
+    coulomb_pos_nm, coulomb_neg_nm : float, optional
+        Dry friction turning positive / negative [N m] (default ``plant.beta_s`` both).
+    delay_s : float
+        Command→measurement delay ``d ≥ 0`` [s]: the states returned are those at
+        ``t_k − d`` (sub-sample: each sample is advanced in two exact ZOH pieces, the voltage
+        changing inside it).
 
     Returns
     -------
     ModelRun
-        States at ``t_0 … t_{n-1}``.
+        States at ``t_0 − d … t_{n-1} − d``.
 
     Notes
     -----
-    Between friction events the linear part (eq. 12 with ``τ_sp = β_s sign θ̇`` held) is
-    advanced by its exact ZOH transition; stuck, ``θ̇ = 0`` and ``L di/dt + R i = u`` exactly.
-    A sample with an event (velocity zero; break-away ``|N_1 k_t i| > β_s``) is bisected to
-    ``dt/2^10`` and the event placed inside the last piece by linear interpolation, which
-    keeps the output continuous in the parameters (needed by the output-error fit's finite
-    differences). This is the model of ``core.rig_sim`` without sensors, drive limits and
-    rider, built for speed (the fit calls it ~50 times).
+    Between friction events the linear part (eq. 12 with ``τ_sp`` held) is advanced by its
+    exact ZOH transition; stuck, ``θ̇ = 0`` and ``L di/dt + R i = u`` exactly
+    (:func:`_advance`). This is the model of ``core.rig_sim`` without sensors, drive limits
+    and rider, built for speed (the fit calls it ~50-100 times). With ``d = m dt + f dt``
+    (integer ``m``, ``0 ≤ f < 1``) the measurement interval ``[t_k − d, t_{k+1} − d)`` holds
+    ``u_{k−m−1}`` for ``f dt``, then ``u_{k−m}``.
     """
     u_all = np.asarray(voltage_v, dtype=float)
-    moving_tab, stuck_tab = _tables(plant, dt)
-    nkt, R, bs = plant.N_1 * plant.k_t, plant.R, plant.beta_s
-    full = 1 << _LEVELS
+    if not (math.isfinite(delay_s) and delay_s >= 0.0):
+        raise ValueError(f"delay_s must be >= 0, got {delay_s!r}")
+    f_pos = plant.beta_s if coulomb_pos_nm is None else float(coulomb_pos_nm)
+    f_neg = plant.beta_s if coulomb_neg_nm is None else float(coulomb_neg_nm)
+    if not (f_pos >= 0.0 and f_neg >= 0.0):
+        raise ValueError("dry friction must be non-negative")
+    whole = math.floor(delay_s / dt + 1e-12)
+    frac = delay_s / dt - whole
+    if frac < 1e-9:
+        frac = 0.0
+    nkt, R = plant.N_1 * plant.k_t, plant.R
     n = u_all.size
+    # u seen over measurement interval k: u_{k-m-1} first (for f dt), then u_{k-m}
+    padded = np.concatenate([np.zeros(whole + 1), u_all])
+    u_late = padded[1 : n + 1].tolist()  # u_{k-m}
+    u_early = padded[:n].tolist()  # u_{k-m-1}
+    if frac == 0.0:
+        pieces = [(_tables(plant, dt), None)]
+    else:
+        pieces = [(_tables(plant, frac * dt), "early"), (_tables(plant, (1.0 - frac) * dt), None)]
     out_theta = np.empty(n)
     out_omega = np.empty(n)
     out_i = np.empty(n)
     out_stuck = np.empty(n, dtype=bool)
     w, i, th = float(omega0_rad_s), float(current0_a), float(theta0_rad)
-
-    def mode(w: float, i: float) -> tuple[bool, float]:
-        if w != 0.0:
-            return False, (1.0 if w > 0.0 else -1.0)
-        net = nkt * i
-        if abs(net) <= bs:
-            return True, 0.0
-        return False, (1.0 if net > 0.0 else -1.0)
-
-    for k, u in enumerate(u_all.tolist()):
-        stuck_now, direction = mode(w, i)
-        out_theta[k], out_omega[k], out_i[k], out_stuck[k] = th, w, i, stuck_now
-        remaining, j, searching = full, 0, False
-        while remaining > 0:
-            chunk = full >> j
-            while chunk > remaining:
-                j += 1
-                chunk >>= 1
-            stuck_now, direction = mode(w, i)
-            if stuck_now:
-                e = stuck_tab[j]
-                i_new = e * i + (1.0 - e) * u / R
-                event = abs(nkt * i_new) > bs
-                w_new, th_new = 0.0, th
-            else:
-                a00, a01, b0u, b0s, a10, a11, b1u, b1s, a20, a21, b2u, b2s = (
-                    moving_tab[j][0],
-                    moving_tab[j][1],
-                    moving_tab[j][2],
-                    moving_tab[j][3],
-                    moving_tab[j][4],
-                    moving_tab[j][5],
-                    moving_tab[j][6],
-                    moving_tab[j][7],
-                    moving_tab[j][8],
-                    moving_tab[j][9],
-                    moving_tab[j][10],
-                    moving_tab[j][11],
-                )
-                ts = bs * direction
-                w_new = a00 * w + a01 * i + b0u * u + b0s * ts
-                i_new = a10 * w + a11 * i + b1u * u + b1s * ts
-                th_new = th + a20 * w + a21 * i + b2u * u + b2s * ts
-                event = bs > 0.0 and w_new * direction <= 0.0
-            if event and j < _LEVELS:
-                j += 1
-                searching = True
-                continue
-            if not event:
-                w, i, th = w_new, i_new, th_new
-                remaining -= chunk
-                if searching and j < _LEVELS:
-                    j += 1
-                continue
-            # The event lies inside this finest piece: place it by linear interpolation.
-            if stuck_now:
-                target = bs if nkt * i_new > 0.0 else -bs
-                f = (target / nkt - i) / (i_new - i) if i_new != i else 1.0
-                i = i + f * (i_new - i)
-                w = 0.0
-                # break-away: the rest of the piece moving, to first order
-                direction = 1.0 if target > 0.0 else -1.0
-                rest = 1.0 - f
-                row = moving_tab[j]
-                ts = bs * direction
-                dw = row[0] * w + row[1] * i + row[2] * u + row[3] * ts - w
-                di = row[4] * w + row[5] * i + row[6] * u + row[7] * ts - i
-                dth = row[8] * w + row[9] * i + row[10] * u + row[11] * ts
-                w = rest * dw
-                i = i + rest * di
-                th = th + rest * dth
-                if w * direction < 0.0:
-                    w = 0.0
-            else:
-                f = w / (w - w_new) if w != w_new else 1.0
-                i = i + f * (i_new - i)
-                th = th + f * (th_new - th)
-                w = 0.0
-                rest = 1.0 - f
-                stuck_after, direction = mode(0.0, i)
-                if stuck_after:
-                    e = stuck_tab[j]
-                    i = i + rest * ((e - 1.0) * i + (1.0 - e) * u / R)
-                else:
-                    row = moving_tab[j]
-                    ts = bs * direction
-                    dw = row[2] * u + row[1] * i + row[3] * ts
-                    di = row[5] * i + row[6] * u + row[7] * ts - i
-                    dth = row[9] * i + row[10] * u + row[11] * ts
-                    w = rest * dw
-                    i = i + rest * di
-                    th = th + rest * dth
-                    if w * direction < 0.0:
-                        w = 0.0
-            remaining -= chunk
-            searching = False
-            j = 0
+    for k in range(n):
+        out_theta[k], out_omega[k], out_i[k] = th, w, i
+        out_stuck[k] = w == 0.0 and -f_neg <= nkt * i <= f_pos
+        for tables, which in pieces:
+            u = u_early[k] if which == "early" else u_late[k]
+            w, i, th = _advance(w, i, th, u, tables, nkt, R, f_pos, f_neg)
     return ModelRun(angle_rad=out_theta, omega_rad_s=out_omega, current_a=out_i, stuck=out_stuck)
 
 
@@ -905,63 +1068,123 @@ def _oe_motor(motor: MotorConstants, include_inductance: bool) -> MotorConstants
     return motor if include_inductance else replace(motor, L=motor.L * 1e-6)
 
 
+MAX_DELAY_S = 0.035
+"""Largest command→measurement delay the fit considers [s] (the issue asks for 0-30 ms)."""
+DELAY_GRID_S = tuple(0.005 * k for k in range(7))
+"""Delays tried for the start of the output-error fit (``J_eq`` and the delay are nearly
+interchangeable at low frequency, so a local fit from 0 would stop at ``d = 0``)."""
+
+
+def _clean_p0(p0: Sequence[float]) -> np.ndarray:
+    """``[J, β', β_s, Δ_s, d]`` from a 3-, 4- or 5-vector (missing: 0)."""
+    out = np.zeros(5)
+    v = np.asarray(p0, dtype=float)
+    out[: v.size] = v[:5]
+    return out
+
+
 def output_error_fit(
     run: SampledRun,
     motor: MotorConstants,
     p0: Sequence[float],
     options: OutputErrorOptions = OutputErrorOptions(),
+    *,
+    fit_delay: bool = True,
+    fit_asymmetry: bool = True,
 ) -> MethodResult:
-    """Fit ``p`` so that :func:`simulate_model` driven by the recorded voltage reproduces the
-    measured angle: ``min Σ (θ_meas,k − θ_sim,k(p))²`` (``scipy.optimize.least_squares``).
+    """Fit ``[J_eq, β'_eq, f₊, f₋, d]`` so that :func:`simulate_model` driven by the recorded
+    voltage reproduces the measured angle: ``min Σ (θ_meas,k − θ_sim,k(p))²``
+    (``scipy.optimize.least_squares``); ``p0`` is ``[J, β', β_s, Δ_s, d]`` (3 to 5 entries).
 
     No derivative of the data is taken. Standard errors: Newey-West sandwich on the Jacobian
-    (the angle residual is strongly correlated).
+    (the angle residual is strongly correlated). ``β_s = (f₊ + f₋)/2``, ``Δ_s = (f₊ − f₋)/2``.
     """
     u, theta, dt = _arrays(run)
     current = np.asarray(run.current_a, dtype=float)
     sim_motor = _oe_motor(motor, options.include_inductance)
-    p0 = np.asarray(p0, dtype=float)
-    lower = np.array([1e-6, sim_motor.back_emf_damping * (1.0 + 1e-9), 0.0])
-    p0 = np.maximum(p0, lower * 1.01 + np.array([0.0, 0.0, 1e-3]))
-    scale = np.abs(p0)
+    start = _clean_p0(p0)
+    J0 = max(start[0], 1e-5)
+    b0 = max(start[1], sim_motor.back_emf_damping * 1.01)
+    fp0 = max(start[2] + start[3], 1e-3)
+    fn0 = max(start[2] - start[3], 1e-3)
+    d0 = min(max(start[4], 0.0), MAX_DELAY_S) if fit_delay else max(start[4], 0.0)
+    x_start = [J0, b0, fp0]
+    lower = [1e-6, sim_motor.back_emf_damping * (1.0 + 1e-9), 0.0]
+    upper = [np.inf, np.inf, np.inf]
+    if fit_asymmetry:
+        x_start.append(fn0)
+        lower.append(0.0)
+        upper.append(np.inf)
+    if fit_delay:
+        x_start.append(d0)
+        lower.append(0.0)
+        upper.append(MAX_DELAY_S)
+    x_start = np.array(x_start)
+    scale = np.abs(x_start)
+    if fit_delay:
+        scale[-1] = dt  # the delay's natural unit
+    lower, upper = np.array(lower), np.array(upper)
     x0_state = _initial_state(theta, current, dt)
 
+    def unpack(q: np.ndarray) -> tuple[float, float, float, float, float]:
+        J, b, fp = q[0], q[1], q[2]
+        fn = q[3] if fit_asymmetry else fp
+        d = q[-1] if fit_delay else d0
+        return J, b, fp, fn, d
+
     def residual(x: np.ndarray) -> np.ndarray:
-        plant = _plant_or_none(sim_motor, x * scale)
+        J, b, fp, fn, d = unpack(x * scale)
+        plant = _plant_or_none(sim_motor, np.array([J, b, 0.5 * (fp + fn)]))
         if plant is None:
             return np.full(theta.size, 1e3)
-        return simulate_model(plant, u, dt, *x0_state).angle_rad - theta
+        sim = simulate_model(
+            plant, u, dt, *x0_state, coulomb_pos_nm=fp, coulomb_neg_nm=fn, delay_s=d
+        )
+        return sim.angle_rad - theta
 
+    x0 = np.clip(x_start / scale, lower / scale, upper / scale)
     res = optimize.least_squares(
         residual,
-        np.ones(3),
-        bounds=(lower / scale, np.full(3, np.inf)),
+        x0,
+        bounds=(lower / scale, upper / scale),
         diff_step=options.diff_step,
         max_nfev=options.max_nfev,
         x_scale="jac",
     )
-    p = res.x * scale
+    q = res.x * scale
     r = res.fun
-    G = res.jac / scale  # ∂θ_sim/∂p
-    cov, lag = _sandwich_covariance(G, r)
-    std = np.sqrt(np.abs(np.diag(cov)))
-    naive = _naive_std(G, r)
+    G = res.jac / scale  # ∂θ_sim/∂x
+    cov_x, lag = _sandwich_covariance(G, r)
+    naive_x = _naive_std(G, r)
+    # [J, β', f₊, f₋, d] → [J, β', β_s, Δ_s, d]
+    k = q.size
+    T = np.zeros((5, k))
+    T[0, 0] = T[1, 1] = 1.0
+    if fit_asymmetry:
+        T[2, 2] = T[2, 3] = 0.5
+        T[3, 2], T[3, 3] = 0.5, -0.5
+    else:
+        T[2, 2] = 1.0
+    if fit_delay:
+        T[4, k - 1] = 1.0
+    cov = T @ cov_x @ T.T
+    J, b, fp, fn, d = unpack(q)
+    p = np.array([J, b, 0.5 * (fp + fn)])
+    std_all = np.sqrt(np.abs(np.diag(cov)))
+    std = std_all[:3]
+    naive = np.sqrt(np.abs(np.diag(T @ np.diag(naive_x**2) @ T.T)))
     unconverged = np.zeros(3) if res.success else np.full(3, np.nan)
-    q = angle_quantum(theta)
     fit: dict[str, float] = {
         "residual_rms_rad": float(np.sqrt(np.mean(r**2))),
-        # residual over the encoder's noise floor; nan for unquantized (simulated) angles
-        "residual_to_quantization": (
-            float(np.sqrt(np.mean(r**2)) / (q / math.sqrt(12.0))) if q > 1e-9 else math.nan
-        ),
         "nrmse_angle": nrmse(theta, theta + r),
         "samples": int(theta.size),
         "simulations": int(res.nfev),
         "converged": bool(res.success),
         "hac_lag_samples": int(lag),
+        "white_noise_rad": _white_noise_std(r),
     }
-    for name, s in zip(PARAMETER_NAMES, naive, strict=True):
-        fit[f"naive_std_{name}"] = float(s)
+    for name, s_ in zip(PARAMETER_NAMES, naive, strict=False):
+        fit[f"naive_std_{name}"] = float(s_)
     return MethodResult(
         method="output-error",
         p=p,
@@ -970,7 +1193,24 @@ def output_error_fit(
         unconverged=unconverged,
         well_determined=well_determined(p, std, _UNCHECKED, unconverged),
         fit=fit,
+        asymmetry_nm=float(0.5 * (fp - fn)),
+        delay_s=float(d),
+        extra_std=np.array(
+            [std_all[3] if fit_asymmetry else 0.0, std_all[4] if fit_delay else np.nan]
+        ),
+        friction_cov=cov[np.ix_([2, 3], [2, 3])].copy(),
+        delay_fitted=fit_delay,
     )
+
+
+def _white_noise_std(r: np.ndarray) -> float:
+    """The white part of a residual: ``sqrt(mean(Δ²r²)/6)`` (``var Δ²x = 6σ²`` for white x).
+
+    A model error is smooth from sample to sample and hardly enters the second difference;
+    sensor noise (quantization of a moving bar, analogue noise, float32 rounding) does.
+    """
+    d2 = np.diff(np.asarray(r, dtype=float), 2)
+    return float(np.sqrt(np.mean(d2**2) / 6.0)) if d2.size else 0.0
 
 
 # --------------------------------------------------------------------- validation (Fig. 5-6)
@@ -1057,7 +1297,13 @@ class SyntheticRun:
     rate_hz: float
 
 
-def synthetic_run(run: SampledRun, motor: MotorConstants, p: Sequence[float]) -> SyntheticRun:
+def synthetic_run(
+    run: SampledRun,
+    motor: MotorConstants,
+    p: Sequence[float],
+    asymmetry_nm: float = 0.0,
+    delay_s: float = 0.0,
+) -> SyntheticRun:
     """``run``'s voltage fed to the model ``p``; angle quantized like ``run``'s.
 
     The quantum is :func:`angle_quantum` of the recorded angle (the encoder count), applied
@@ -1065,7 +1311,15 @@ def synthetic_run(run: SampledRun, motor: MotorConstants, p: Sequence[float]) ->
     """
     u, theta, dt = _arrays(run)
     current = np.asarray(run.current_a, dtype=float)
-    sim = simulate_model(motor.plant(p), u, dt, *_initial_state(theta, current, dt))
+    sim = simulate_model(
+        motor.plant(p),
+        u,
+        dt,
+        *_initial_state(theta, current, dt),
+        coulomb_pos_nm=float(p[2]) + asymmetry_nm,
+        coulomb_neg_nm=max(float(p[2]) - asymmetry_nm, 0.0),
+        delay_s=delay_s,
+    )
     q = angle_quantum(theta)
     # Only a coarse quantum is an encoder's; sub-nanoradian steps are float noise of clean data.
     angle = q * np.round(sim.angle_rad / q) if q > 1e-9 else sim.angle_rad
@@ -1094,16 +1348,20 @@ def self_check(
     catch a rig that differs from the model (that is what the validation runs are for).
     """
     try:
-        synthetic = synthetic_run(run, motor, result.p)
+        synthetic = synthetic_run(run, motor, result.p, result.asymmetry_nm, result.delay_s)
     except ValueError:  # the estimate is not a valid plant (β'_eq below back-EMF damping)
         return result
     check = refit(synthetic)
     bias = check.p - result.p
+    extra_bias = np.array(
+        [check.asymmetry_nm - result.asymmetry_nm, check.delay_s - result.delay_s]
+    )
     fit = dict(result.fit)
     fit["self_check_nrmse_angle"] = nrmse(synthetic.angle_rad, np.asarray(run.angle_rad))
     return replace(
         result,
         self_check_bias=bias,
+        extra_bias=extra_bias,
         well_determined=well_determined(result.p, result.std, bias, result.unconverged),
         fit=fit,
     )
@@ -1121,6 +1379,124 @@ class IdentificationOptions:
     adaptive: AdaptiveGradientParams | None = None
     adaptive_passes: int = 6
     self_check: bool = True
+    fit_delay: bool = True
+    fit_asymmetry: bool = True
+
+
+DELAY_TOLERANCE_S = 0.001
+"""The delay is well determined when its error budget is below 1 ms (the issue's accuracy)."""
+MODEL_NUMERICAL_FLOOR_RAD = 1e-8
+"""The model's own numerical accuracy (events placed to dt/1024): no residual is expected
+below it, whatever the sensor."""
+SATURATION_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class SaturationReport:
+    """Where the drive did not apply the commanded voltage, and what the fit used instead.
+
+    ``source``: ``"applied voltage"`` (the log's ``voltage_applied_v``), ``"model residual"``
+    (a clip level found by refitting) or ``"none"``. ``samples``: how many samples;
+    ``level_v``: the largest applied |voltage| in them (``nan``: none). ``voltage_v``: the
+    voltage the fit was driven with; ``mask``: the saturated samples.
+    """
+
+    source: str
+    samples: int
+    level_v: float
+    voltage_v: np.ndarray
+    mask: np.ndarray
+
+    def describe(self) -> str:
+        if self.samples == 0:
+            return "no drive saturation found"
+        return (
+            f"drive saturated on {self.samples} samples at {self.level_v:.3g} V "
+            f"(from the {self.source}); fitted with the applied voltage, those samples left "
+            "out of the regressions"
+        )
+
+
+def detect_saturation(
+    data: SampledRun,
+    motor: MotorConstants,
+    applied_voltage_v: np.ndarray | None = None,
+    options: RegressorOptions = RegressorOptions(),
+    delay_s: float = 0.0,
+) -> SaturationReport:
+    """Find the samples where the drive clipped (or current-limited) the command.
+
+    With the drive's applied voltage in the log: where it differs from the command by more
+    than 0.1 % (and 1 mV). Without it: the clip level ``V`` (30-95 % of ``max |u|``, a grid
+    then a golden-section refinement) whose clipped command, with a least-squares fit on the
+    unclipped samples, gives the smallest output-error residual, if that is less than half
+    the unclipped one (a clip the model cannot otherwise explain). ``delay_s``: the delay
+    both use.
+    """
+    u, theta, dt = _arrays(data)
+    if applied_voltage_v is not None:
+        applied = np.asarray(applied_voltage_v, dtype=float)
+        if applied.shape != u.shape or not np.all(np.isfinite(applied)):
+            raise ValueError("voltage_applied_v must be finite, one value per sample")
+        mask = np.abs(applied - u) > SATURATION_TOLERANCE * np.maximum(np.abs(u), 1.0)
+        level = float(np.max(np.abs(applied[mask]))) if mask.any() else math.nan
+        return SaturationReport("applied voltage", int(mask.sum()), level, applied, mask)
+    none = SaturationReport("none", 0, math.nan, u, np.zeros(u.size, dtype=bool))
+    current = np.asarray(data.current_a, dtype=float)
+    x0 = _initial_state(theta, current, dt)
+
+    def oe_rms(voltage: np.ndarray, exclude: np.ndarray | None) -> float:
+        run = SyntheticRun(data.time_s, voltage, theta, current, 1.0 / dt)
+        try:
+            reg_options = replace(options, exclude=exclude, delay_s=delay_s)
+            fit = lsq_fit(build_regressor(run, motor, reg_options))
+            plant = motor.plant(fit.p)
+        except (ValueError, np.linalg.LinAlgError):
+            return math.inf
+        sim = simulate_model(
+            plant,
+            voltage,
+            dt,
+            *x0,
+            coulomb_pos_nm=max(fit.coulomb_pos_nm, 0.0),
+            coulomb_neg_nm=max(fit.coulomb_neg_nm, 0.0),
+            delay_s=delay_s,
+        )
+        return float(np.sqrt(np.mean((sim.angle_rad - theta) ** 2)))
+
+    magnitude = np.abs(u)
+    top = float(magnitude.max())
+
+    def clipped_rms(level: float) -> float:
+        mask = magnitude > level * (1.0 + 1e-9)
+        if level <= 0.0 or mask.sum() < max(3, u.size // 1000):
+            return math.inf
+        return oe_rms(np.clip(u, -level, level), mask)
+
+    base = oe_rms(u, None)
+    grid = [top * f for f in np.arange(0.95, 0.29, -0.05)]
+    values = [clipped_rms(level) for level in grid]
+    k = int(np.argmin(values))
+    if not math.isfinite(values[k]):
+        return none
+    lo, hi = grid[min(k + 1, len(grid) - 1)], grid[max(k - 1, 0)]
+    golden = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    for _ in range(6):  # golden section between the grid neighbours of the best
+        c1, c2 = b - golden * (b - a), a + golden * (b - a)
+        if clipped_rms(c1) < clipped_rms(c2):
+            b = c2
+        else:
+            a = c1
+    best_level = 0.5 * (a + b)
+    best = clipped_rms(best_level)
+    if values[k] < best:
+        best, best_level = values[k], grid[k]
+    if not best < 0.5 * base:
+        return none
+    mask = magnitude > best_level * (1.0 + 1e-9)
+    clipped = np.clip(u, -best_level, best_level)
+    return SaturationReport("model residual", int(mask.sum()), best_level, clipped, mask)
 
 
 @dataclass(frozen=True, eq=False)
@@ -1128,9 +1504,9 @@ class IdentificationReport:
     """Every method's result, and which one to apply.
 
     ``default_method`` is :data:`DEFAULT_METHOD` when it was run, else the first method run.
-    ``model_adequacy_ratio``: output-error residual over the encoder noise floor ``q/√12``
-    (``nan`` when the angle is not quantized); above :data:`MODEL_ADEQUACY_LIMIT` every flag
-    is cleared.
+    ``model_adequacy_ratio``: output-error residual over the data's own noise floor
+    (:func:`noise_floor_rad`); above :data:`MODEL_ADEQUACY_LIMIT` every flag is cleared.
+    ``saturation``: what :func:`detect_saturation` found.
     """
 
     results: Mapping[str, MethodResult]
@@ -1140,10 +1516,66 @@ class IdentificationReport:
     duration_s: float
     validation: Mapping[str, ValidationResult] = field(default_factory=dict)
     model_adequacy_ratio: float = math.nan
+    saturation: SaturationReport | None = None
+    noise_floor_rad: float = math.nan
 
     @property
     def best(self) -> MethodResult:
         return self.results[self.default_method]
+
+
+def noise_floor_rad(theta: np.ndarray, residual: np.ndarray) -> float:
+    """What an adequate model's angle residual should be, for any angle sensor [rad].
+
+    ``max(q/√12, white part of the residual, model floor)``: the encoder's rounding when the
+    angle is quantized (``q`` its step), the residual's sample-to-sample white noise
+    (:func:`_white_noise_std`: analogue noise, interpolation jitter, float32 rounding,
+    quantization of a moving bar), and :data:`MODEL_NUMERICAL_FLOOR_RAD`. A model error is
+    smooth, so it raises the residual but not this floor.
+    """
+    q = angle_quantum(theta)
+    quantum = q / math.sqrt(12.0) if q > 1e-9 else 0.0
+    return max(quantum, _white_noise_std(residual), MODEL_NUMERICAL_FLOOR_RAD)
+
+
+def _delay_start(
+    data: SampledRun, rig: MotorConstants, options: IdentificationOptions, exclude: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """``([J, β', β_s, Δ_s], d)`` to start the output-error fit from: for each delay of
+    :data:`DELAY_GRID_S` the delay-aware least squares, then the one whose simulated angle is
+    closest to the measured one."""
+    u, theta, dt = _arrays(data)
+    current = np.asarray(data.current_a, dtype=float)
+    x0 = _initial_state(theta, current, dt)
+    best: tuple[float, np.ndarray, float] | None = None
+    grid = DELAY_GRID_S if options.fit_delay else (0.0,)
+    for d in grid:
+        reg_options = replace(
+            options.regressor,
+            delay_s=d,
+            asymmetric_friction=options.fit_asymmetry,
+            exclude=exclude if exclude.any() else None,
+        )
+        try:
+            fit = lsq_fit(build_regressor(data, rig, reg_options))
+            plant = rig.plant(fit.p)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        sim = simulate_model(
+            plant,
+            u,
+            dt,
+            *x0,
+            coulomb_pos_nm=max(fit.coulomb_pos_nm, 0.0),
+            coulomb_neg_nm=max(fit.coulomb_neg_nm, 0.0),
+            delay_s=d,
+        )
+        cost = float(np.mean((sim.angle_rad - theta) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, np.array([*fit.p, fit.asymmetry_nm]), d)
+    if best is None:
+        return default_adaptive_params().p0, 0.0
+    return best[1], best[2]
 
 
 def identify_all(
@@ -1152,8 +1584,10 @@ def identify_all(
     methods: Sequence[str] = METHODS,
     options: IdentificationOptions = IdentificationOptions(),
     validation: Mapping[str, SampledRun] | None = None,
+    applied_voltage_v: np.ndarray | None = None,
 ) -> IdentificationReport:
-    """Identify ``[J_eq, β'_eq, β_s]`` from a voltage-driven, hands-off run.
+    """Identify ``[J_eq, β'_eq, β_s]``, the friction asymmetry and the delay from a
+    voltage-driven, hands-off run.
 
     Parameters
     ----------
@@ -1164,10 +1598,13 @@ def identify_all(
     methods : sequence of str
         Any of ``"adaptive", "lsq", "output-error"``. The least-squares and output-error
         fits are always computed: the first is the output-error start, the second the
-        model-adequacy test that gates every flag.
+        model-adequacy test that gates every flag and the source of the delay the
+        regressions use.
     options : IdentificationOptions
     validation : mapping of name to SampledRun, optional
         Validation segments; each is simulated with the default method's estimate.
+    applied_voltage_v : ndarray, optional
+        The drive's applied voltage, when the log has it (saturation detection).
 
     Returns
     -------
@@ -1176,41 +1613,86 @@ def identify_all(
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
         raise ValueError(f"methods must be a non-empty subset of {METHODS}, got {list(methods)}")
-    u, _, dt = _arrays(data)
+    u, theta_all, dt = _arrays(data)
+    current_all = np.asarray(data.current_a, dtype=float)
+    no_saturation = SaturationReport("none", 0, math.nan, u, np.zeros(u.size, dtype=bool))
+    if applied_voltage_v is not None:
+        saturation = detect_saturation(data, rig, applied_voltage_v, options.regressor)
+    else:
+        saturation = no_saturation
 
-    def fit_lsq(run: SampledRun) -> MethodResult:
-        return lsq_fit(build_regressor(run, rig, options.regressor))
+    def fit_output_error(run: SampledRun, start: np.ndarray, delay0: float) -> MethodResult:
+        return output_error_fit(
+            run,
+            rig,
+            [*start[:4], delay0],
+            options.output_error,
+            fit_delay=options.fit_delay,
+            fit_asymmetry=options.fit_asymmetry,
+        )
 
-    def fit_adaptive(run: SampledRun) -> MethodResult:
-        reg = build_regressor(run, rig, options.regressor)
-        return adaptive_fit(reg, options.adaptive, passes=options.adaptive_passes)
+    def first_fit(sat: SaturationReport) -> tuple[SampledRun, MethodResult, float, float]:
+        run = data
+        if sat.samples:
+            run = SyntheticRun(
+                np.asarray(data.time_s, dtype=float), sat.voltage_v, theta_all, current_all, 1 / dt
+            )
+        start, delay0 = _delay_start(run, rig, options, sat.mask)
+        oe = fit_output_error(run, start, delay0)
+        floor = noise_floor_rad(theta_all, _oe_residual(run, rig, oe, options))
+        return run, oe, floor, float(oe.fit["residual_rms_rad"] / floor)
 
-    def fit_output_error(run: SampledRun, start: np.ndarray | None = None) -> MethodResult:
-        p0 = fit_lsq(run).p if start is None else start
-        p0 = np.where(np.isfinite(p0) & (p0 > 0.0), p0, default_adaptive_params().p0)
-        return output_error_fit(run, rig, p0, options.output_error)
+    data, output_error, floor, adequacy = first_fit(saturation)
+    if applied_voltage_v is None and adequacy > MODEL_ADEQUACY_LIMIT:
+        # the model does not explain the run: is it a drive that clipped the command?
+        found = detect_saturation(data, rig, None, options.regressor, output_error.delay_s)
+        if found.samples:
+            candidate = first_fit(found)
+            if candidate[3] < adequacy:
+                saturation = found
+                data, output_error, floor, adequacy = candidate
+    exclude = saturation.mask
+
+    def regressor(run: SampledRun, delay_s: float) -> Regressor:
+        reg_options = replace(
+            options.regressor,
+            delay_s=delay_s,
+            asymmetric_friction=options.fit_asymmetry,
+            exclude=exclude if exclude.any() else None,
+        )
+        return build_regressor(run, rig, reg_options)
+
+    def with_delay(result: MethodResult, delay_s: float) -> MethodResult:
+        return replace(result, delay_s=float(delay_s), delay_fitted=False)
+
+    delay = output_error.delay_s
+
+    def refit_lsq(run: SampledRun) -> MethodResult:
+        return with_delay(lsq_fit(regressor(run, delay)), delay)
+
+    def refit_adaptive(run: SampledRun) -> MethodResult:
+        reg = regressor(run, delay)
+        return with_delay(
+            adaptive_fit(reg, options.adaptive, passes=options.adaptive_passes), delay
+        )
+
+    def refit_output_error(run: SampledRun) -> MethodResult:
+        seed = np.array([*output_error.p, output_error.asymmetry_nm])
+        return fit_output_error(run, seed, output_error.delay_s)
 
     refits: dict[str, Callable[[SampledRun], MethodResult]] = {
-        "adaptive": fit_adaptive,
-        "lsq": fit_lsq,
-        "output-error": fit_output_error,
+        "adaptive": refit_adaptive,
+        "lsq": refit_lsq,
+        "output-error": refit_output_error,
     }
     results: dict[str, MethodResult] = {}
-    lsq = fit_lsq(data)
-    output_error = fit_output_error(data, start=lsq.p)  # also the model-adequacy test
-    adequacy = float(output_error.fit["residual_to_quantization"])
     for method in METHODS:
         if method not in methods:
             continue
-        if method == "lsq":
-            result = lsq
-        elif method == "output-error":
-            result = output_error
-        else:
-            result = refits[method](data)
+        result = output_error if method == "output-error" else refits[method](data)
         if options.self_check:
             result = self_check(result, data, rig, refits[method])
-        results[method] = _with_adequacy(result, adequacy)
+        results[method] = assess(result, adequacy, floor, saturation)
     ordered = {m: results[m] for m in METHODS if m in results}
     default = DEFAULT_METHOD if DEFAULT_METHOD in ordered else next(iter(ordered))
     checks: dict[str, ValidationResult] = {}
@@ -1225,15 +1707,131 @@ def identify_all(
         duration_s=u.size * dt,
         validation=checks,
         model_adequacy_ratio=adequacy,
+        saturation=saturation,
+        noise_floor_rad=floor,
     )
 
 
-def _with_adequacy(result: MethodResult, ratio: float) -> MethodResult:
-    fit = {**result.fit, "model_adequacy_ratio": ratio}
-    flags = result.well_determined
-    if math.isfinite(ratio) and ratio > MODEL_ADEQUACY_LIMIT:
-        flags = (False, False, False)
-    return replace(result, fit=fit, well_determined=flags)
+def _oe_residual(
+    data: SampledRun, rig: MotorConstants, result: MethodResult, options: IdentificationOptions
+) -> np.ndarray:
+    """The output-error residual of ``result`` on ``data`` (simulated − measured angle)."""
+    u, theta, dt = _arrays(data)
+    motor = _oe_motor(rig, options.output_error.include_inductance)
+    plant = _plant_or_none(motor, result.p)
+    if plant is None:
+        return np.zeros_like(theta)
+    sim = simulate_model(
+        plant,
+        u,
+        dt,
+        *_initial_state(theta, np.asarray(data.current_a, dtype=float), dt),
+        coulomb_pos_nm=max(result.coulomb_pos_nm, 0.0),
+        coulomb_neg_nm=max(result.coulomb_neg_nm, 0.0),
+        delay_s=result.delay_s,
+    )
+    return sim.angle_rad - theta
+
+
+EXTENDED_NAMES = ("J_eq", "beta_eq_prime", "beta_s", "coulomb_pos", "coulomb_neg", "delay")
+
+
+def assess(
+    result: MethodResult, adequacy: float, floor_rad: float, saturation: SaturationReport
+) -> MethodResult:
+    """Honest standard errors, and the well-determined flag of every parameter with its reason.
+
+    * ``std`` becomes ``sqrt(σ_stat² + bias²)``: the statistical standard error (Newey-West)
+      assumes the equation exact; the self-check bias measures how far the method is from
+      that at this excitation, rate and sensor, and belongs in its uncertainty
+      (``fit["statistical_std_*"]`` keeps the first);
+    * a parameter is well determined when ``|bias| + 2 σ_stat + |unconverged|`` is below 2 %
+      of its value (1 ms for the delay), the delay was fitted by this method, and the model
+      is adequate (output-error residual ≤ :data:`MODEL_ADEQUACY_LIMIT` × the noise floor).
+    """
+    stat = np.asarray(result.std, dtype=float)
+    bias = np.asarray(result.self_check_bias, dtype=float)
+    honest = np.sqrt(stat**2 + np.where(np.isfinite(bias), bias, 0.0) ** 2)
+    fit = dict(result.fit)
+    for name, value in zip(PARAMETER_NAMES, stat, strict=True):
+        fit[f"statistical_std_{name}"] = float(value)
+    fit["model_adequacy_ratio"] = adequacy
+    fit["noise_floor_rad"] = floor_rad
+    fit["saturated_samples"] = int(saturation.samples)
+    fit["saturation_level_v"] = saturation.level_v
+    fit["saturation_source"] = saturation.source
+    fit["delay_fitted"] = bool(result.delay_fitted)
+
+    reasons: dict[str, str] = {}
+    values = {
+        "J_eq": result.p[0],
+        "beta_eq_prime": result.p[1],
+        "beta_s": result.p[2],
+        "coulomb_pos": result.coulomb_pos_nm,
+        "coulomb_neg": result.coulomb_neg_nm,
+        "delay": result.delay_s,
+    }
+    asym_bias, delay_bias = (float(v) for v in result.extra_bias)
+    delay_std = float(result.extra_std[1])
+    pos_std, neg_std = result.coulomb_std_nm()
+    budgets = dict(zip(("J_eq", "beta_eq_prime", "beta_s"), error_budget(result), strict=True))
+    conv = np.abs(result.unconverged)
+    budgets["coulomb_pos"] = abs(bias[2] + asym_bias) + 2.0 * pos_std + conv[2]
+    budgets["coulomb_neg"] = abs(bias[2] - asym_bias) + 2.0 * neg_std + conv[2]
+    budgets["delay"] = abs(delay_bias) + 2.0 * delay_std
+    inadequate = math.isfinite(adequacy) and adequacy > MODEL_ADEQUACY_LIMIT
+    guessed_clip = saturation.source == "model residual" and saturation.samples > 0
+    for name in EXTENDED_NAMES:
+        value, budget = float(values[name]), float(budgets[name])
+        if inadequate:
+            reasons[name] = (
+                f"model inadequate: the output-error residual is {adequacy:.3g} times the "
+                f"data's noise floor {floor_rad:.3g} rad (limit {MODEL_ADEQUACY_LIMIT:g}); the "
+                "rig does something the model does not"
+            )
+        elif guessed_clip:
+            reasons[name] = (
+                f"the drive saturated on {saturation.samples} samples and the log has no "
+                f"applied voltage: the clip level ({saturation.level_v:.3g} V) was estimated "
+                "from the residual and the parameters depend on it; log voltage_applied_v"
+            )
+        elif name == "delay" and not result.delay_fitted:
+            reasons[name] = "not fitted by this method: the output-error fit's delay is used"
+        elif not math.isfinite(budget):
+            reasons[name] = "no error budget: self-check, standard error or convergence missing"
+        elif name == "delay":
+            if budget >= DELAY_TOLERANCE_S:
+                reasons[name] = (
+                    f"error budget {1e3 * budget:.3g} ms is not below "
+                    f"{1e3 * DELAY_TOLERANCE_S:g} ms"
+                )
+        elif value <= 0.0:
+            reasons[name] = "estimate is not positive"
+        elif budget >= WELL_DETERMINED_REL_ERROR * abs(value):
+            reasons[name] = (
+                f"error budget {100 * budget / abs(value):.3g} % (|self-check bias| + 2 σ + "
+                f"|unconverged|) is not below {100 * WELL_DETERMINED_REL_ERROR:g} %"
+            )
+    flags = tuple(name not in reasons for name in ("J_eq", "beta_eq_prime", "beta_s"))
+    extra_flags = {name: name not in reasons for name in ("coulomb_pos", "coulomb_neg", "delay")}
+    extra_honest = np.sqrt(
+        np.asarray(result.extra_std, dtype=float) ** 2
+        + np.where(np.isfinite(result.extra_bias), result.extra_bias, 0.0) ** 2
+    )
+    friction_bias = np.array([bias[2], asym_bias])
+    friction_cov = np.asarray(result.friction_cov, dtype=float) + np.diag(
+        np.where(np.isfinite(friction_bias), friction_bias, 0.0) ** 2
+    )
+    return replace(
+        result,
+        std=honest,
+        extra_std=extra_honest,
+        friction_cov=friction_cov,
+        well_determined=flags,  # type: ignore[arg-type]
+        extra_well_determined=extra_flags,
+        reasons=reasons,
+        fit=fit,
+    )
 
 
 def result_to_jsonable(result: MethodResult) -> dict[str, Any]:

@@ -173,7 +173,10 @@ def test_paper_case_inertia_is_accurate_or_flagged(paper):
     lsq = report.results["lsq"]
     assert abs(_rel_err(lsq, plant)[0]) > 0.05
     assert lsq.well_determined[0] is False
-    assert lsq.std[0] < 0.02 * lsq.p[0]  # the standard error alone is misleadingly small
+    # the statistical standard error alone is misleadingly small; the reported one (with the
+    # self-check bias) covers the error
+    assert lsq.fit["statistical_std_J_eq"] < 0.02 * lsq.p[0]
+    assert abs(lsq.p[0] - plant.J_eq) < 3.0 * lsq.std[0]
 
 
 def test_self_check_predicts_the_regression_bias(paper):
@@ -269,7 +272,7 @@ def test_adaptive_gradient_tracks_lsq_on_the_paper_run(paper):
 def test_papers_printed_sign_of_eq9_diverges():
     """ṗ = −K Φᵀ(τ_ref − Φ p) as printed is gradient ascent on C_f; ours descends."""
     reg, p_true = _exact_regression()
-    base = ide.default_adaptive_params()
+    base = ide.default_adaptive_params((0.04, 14.0, 1.7))
     wide = ide.AdaptiveGradientParams(
         gain_matrix=base.gain_matrix,
         p0=p_true * 1.05,
@@ -381,12 +384,9 @@ def test_too_short_or_bad_runs_raise():
         ide.build_regressor(_run(plant, _paper_chirp, 0.05), ide.MotorConstants.of(plant))
 
 
-def test_model_mismatch_is_caught_by_the_residual_over_the_encoder_floor(paper):
-    """A one-sample angle delay (e.g. CAN latency) is a rig the model does not describe.
-
-    The self-check cannot see it (it simulates the model); the output-error residual, 4-5x
-    the encoder's q/√12 instead of ~1, can: every flag is cleared.
-    """
+def test_one_sample_latency_is_identified_not_mistaken_for_inertia(paper):
+    """A one-sample angle delay (e.g. CAN latency) used to be J +350 %; the delay is now a
+    parameter of the output-error model (issue 13): identified, and the rest stays right."""
     plant, run, report = paper
     assert report.model_adequacy_ratio == pytest.approx(1.0, abs=0.2)
     delayed = RunData(
@@ -397,8 +397,43 @@ def test_model_mismatch_is_caught_by_the_residual_over_the_encoder_floor(paper):
         rate_hz=run.rate_hz,
     )
     motor = ide.MotorConstants.of(plant)
-    mismatch = ide.identify_all(delayed, motor, methods=("lsq", "output-error"))
-    assert mismatch.model_adequacy_ratio > ide.MODEL_ADEQUACY_LIMIT
-    for result in mismatch.results.values():
+    late = ide.identify_all(delayed, motor, methods=("output-error",)).results["output-error"]
+    assert late.delay_s == pytest.approx(0.01, abs=1e-3)
+    err = _rel_err(late, plant)
+    assert abs(err[0]) < 0.05 and np.all(np.abs(err[1:]) < 0.01), err
+    for k in range(3):  # never certified beyond 3 σ
+        assert not late.well_determined[k] or abs(err[k] * _truth(plant)[k]) <= 3 * late.std[k]
+
+
+def test_unmodelled_spring_is_caught_by_the_residual_over_the_noise_floor():
+    """A weak spring on the bar (a cable, a hand) is a rig the model does not describe. The
+    self-check cannot see it (it simulates the model); the output-error residual over the
+    data's noise floor can: every flag is cleared, with the reason."""
+    plant = _plant()
+    dt = 0.01
+    t = np.arange(3000) * dt
+    sim = RigSimParams(
+        plant=plant,
+        encoder_counts_per_rev=40000,
+        current_noise_std_a=0.015,
+        current_resolution_a=0.01,
+        voltage_limit_v=24.0,
+        current_limit_a=20.0,
+    )
+    u = signals.chirp(t, f0_hz=0.1, f1_hz=2.0, duration_s=30.0, amplitude_v=3.0)
+    spring = RiderProfile("blocked", stiffness_nm_per_rad=3.0, damping_nm_s_per_rad=0.0)
+    cols = simulate_run_columns(sim, u, spring, dt, 1)
+    run = RunData(
+        time_s=cols["time_s"],
+        voltage_v=cols["voltage_v"],
+        angle_rad=cols["angle_rad"],
+        current_a=cols["current_a"],
+        rate_hz=100.0,
+    )
+    report = ide.identify_all(run, ide.MotorConstants.of(plant), methods=("lsq", "output-error"))
+    assert report.model_adequacy_ratio > ide.MODEL_ADEQUACY_LIMIT
+    for result in report.results.values():
         assert result.well_determined == (False, False, False)
-        assert result.fit["model_adequacy_ratio"] == mismatch.model_adequacy_ratio
+        assert not any(result.extra_well_determined.values())
+        assert all("model inadequate" in why for why in result.reasons.values())
+        assert result.fit["model_adequacy_ratio"] == report.model_adequacy_ratio

@@ -14,7 +14,9 @@ line on stderr naming the file, the line and the problem, exit code 2, nothing w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -66,14 +68,40 @@ def run(args: argparse.Namespace) -> int:
     if not np.any(data.voltage_v):
         raise UsageError(f"{args.run_csv}: voltage_v is 0 throughout: not a voltage-driven run")
     methods = METHODS if args.method == "all" else (args.method,)
+    applied = data.extras.get("voltage_applied_v")
+    if applied is not None and applied.dtype.kind not in "fi":
+        raise UsageError(f"{args.run_csv}: column voltage_applied_v must be numeric")
     try:
-        report = identify_all(data, motor_constants(rig), methods=methods)
+        report = identify_all(
+            data, motor_constants(rig), methods=methods, applied_voltage_v=applied
+        )
     except ValueError as exc:  # e.g. a run too short for the derivative filter
         raise UsageError(f"{args.run_csv}: {exc}") from None
-    best = report.results[report.default_method if args.method == "all" else args.method]
-    if not np.all(np.isfinite(best.p)) or not all(math.isfinite(v) for v in best.p):
-        raise UsageError(f"{args.run_csv}: the identification did not give finite parameters")
-    text = params_json_text(params_from_report(report, args.method))
+    chosen = report.default_method if args.method == "all" else args.method
+    best = report.results[chosen]
+    problem = non_physical(best, rig)
+    if problem:
+        raise UsageError(
+            f"{args.run_csv}: {chosen} gives a non-physical result ({problem}); nothing written "
+            "(try --method output-error, or a longer or stronger excitation)"
+        )
+    params = params_from_report(report, args.method)
+    kept = {}
+    for name, est in params.methods.items():
+        reason = non_physical(report.results[name], rig)
+        if reason:
+            print(
+                f"identify: {name} left out of the file: non-physical ({reason})", file=sys.stderr
+            )
+        else:
+            kept[name] = est
+    params = dataclasses.replace(params, methods=kept)
+    saturation = report.saturation
+    if saturation is not None and saturation.samples:
+        print(f"identify: {saturation.describe()}", file=sys.stderr)
+    for key, why in params.values.not_well_determined_because.items():
+        print(f"identify: {key} not well determined: {why}", file=sys.stderr)
+    text = params_json_text(params)
     if out is not None:
         try:
             write_text_atomic(out, text)
@@ -81,3 +109,23 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"cannot write {out}: {exc.strerror or exc}") from None
     print(text, end="")
     return 0
+
+
+def non_physical(result: object, rig: object) -> str:
+    """Why a result cannot be applied (``""``: it can): what ``estimate`` would refuse."""
+    p = np.asarray(result.p, dtype=float)
+    if not np.all(np.isfinite(p)) or not math.isfinite(result.delay_s):
+        return "not finite"
+    if p[0] <= 0.0:
+        return f"inertia {float(p[0]):.4g} kg m² is not positive"
+    if min(p[1], p[2], result.coulomb_pos_nm, result.coulomb_neg_nm) < 0.0:
+        return "negative damping or friction"
+    if not 0.0 <= result.delay_s <= 0.1:
+        return f"delay {result.delay_s:.4g} s outside [0, 0.1] s"
+    try:
+        rig.plant(
+            inertia_kg_m2=float(p[0]), viscous_nm_s_per_rad=float(p[1]), coulomb_nm=float(p[2])
+        )
+    except ValueError as exc:
+        return str(exc)
+    return ""
