@@ -28,7 +28,8 @@ def simulate_run_columns(
     out = simulate(rig_sim_params, np.concatenate([[0.0], voltage_v]), rider, dt, seed)
     return {
         "time_s": np.arange(n) * dt,
-        "voltage_v": out["voltage_v"][1:],
+        "voltage_v": voltage_v.copy(),  # what the controller commanded (and would log)
+        "voltage_applied_v": out["voltage_v"][1:],  # the drive's, after saturation
         "angle_rad": out["angle_rad"][:n],
         "current_a": out["current_a"][:n],
         "rider_torque_true_nm": out["rider_torque_nm"][1:],
