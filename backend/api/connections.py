@@ -1,0 +1,151 @@
+"""Connection limits of the served HTTP port (uvicorn's h11 protocol, guarded).
+
+uvicorn accepts every connection and waits for a request line for as long as the client likes:
+20 000 idle or trickling connections (slowloris) used up the file descriptors. Here:
+
+* at most ``max_connections`` open; at the cap the oldest connection that has not started a
+  request is closed to make room (an idle flood cannot lock out the operator), and if every
+  one is busy the new connection is closed at once;
+* a request line and headers must be complete within ``header_timeout_s`` of the connection
+  opening (or of the previous response on a kept-alive connection);
+* :func:`raise_fd_limit` lifts ``RLIMIT_NOFILE`` soft → hard at start and
+  :func:`connection_budget` keeps the cap well below it (the loop, CAN, viser, recordings and
+  the e-stop listener need descriptors too).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import resource
+from typing import Any, ClassVar
+
+from uvicorn.protocols.http.h11_impl import H11Protocol
+
+log = logging.getLogger(__name__)
+
+FD_RESERVE = 256  # descriptors kept for everything but the HTTP port's connections
+
+
+def raise_fd_limit() -> tuple[int, int]:
+    """Soft ``RLIMIT_NOFILE`` to the hard limit; returns (soft, hard) after."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    target = hard if hard != resource.RLIM_INFINITY else max(soft, 65536)
+    if soft < target:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+            soft = target
+        except (ValueError, OSError) as exc:
+            log.warning("cannot raise RLIMIT_NOFILE to %d: %s", target, exc)
+    return soft, hard
+
+
+def connection_budget(configured: int, fd_soft_limit: int) -> int:
+    """The configured cap, lowered to leave ``FD_RESERVE`` descriptors (and at least 8)."""
+    return max(8, min(configured, (fd_soft_limit - FD_RESERVE) // 2))
+
+
+class GuardedH11Protocol(H11Protocol):
+    """uvicorn's h11 protocol with a connection cap and a header deadline (set by
+    :func:`guarded_protocol`)."""
+
+    max_connections: ClassVar[int] = 1024
+    header_timeout_s: ClassVar[float] = 5.0
+    stats: ClassVar[dict[str, int]] = {}
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._refused = False
+        self._header_timer: asyncio.TimerHandle | None = None
+        self._waiting_since_cycle: object = None
+
+    # -- the cap
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        if len(self.connections) >= self.max_connections and not self._evict_idle():
+            self._refused = True
+            self.stats["refused"] = self.stats.get("refused", 0) + 1
+            transport.abort()
+            return
+        super().connection_made(transport)
+        self._arm_header_deadline()
+
+    def _evict_idle(self) -> bool:
+        oldest: GuardedH11Protocol | None = None
+        for conn in self.connections:
+            if isinstance(conn, GuardedH11Protocol) and conn._awaiting_request():
+                oldest = conn
+                break  # a set has no order; any idle one will do, they all wait for nothing
+        if oldest is None:
+            return False
+        self.stats["evicted"] = self.stats.get("evicted", 0) + 1
+        oldest._close_idle()
+        return True
+
+    def _awaiting_request(self) -> bool:
+        """No request started since the deadline was armed (idle or headers still coming)."""
+        return (
+            self.transport is not None
+            and self._header_timer is not None
+            and self.cycle is self._waiting_since_cycle
+        )
+
+    def _close_idle(self) -> None:
+        self.connections.discard(self)  # counted out now, not when the loop gets to it
+        if self._header_timer is not None:
+            self._header_timer.cancel()
+            self._header_timer = None
+        self.transport.abort()
+
+    # -- the header deadline
+    def _arm_header_deadline(self) -> None:
+        self._waiting_since_cycle = self.cycle
+        if self._header_timer is not None:
+            self._header_timer.cancel()
+        self._header_timer = self.loop.call_later(self.header_timeout_s, self._header_deadline)
+
+    def _header_deadline(self) -> None:
+        self._header_timer = None
+        if self.cycle is self._waiting_since_cycle and self.transport is not None:
+            self.stats["header_timeouts"] = self.stats.get("header_timeouts", 0) + 1
+            self.connections.discard(self)
+            self.transport.abort()
+
+    def data_received(self, data: bytes) -> None:
+        if self._refused:
+            return
+        super().data_received(data)
+        started = self.cycle is not self._waiting_since_cycle
+        upgraded = self.transport.get_protocol() is not self  # now a WebSocket
+        if self._header_timer is not None and (started or upgraded):
+            self._header_timer.cancel()
+            self._header_timer = None
+
+    def on_response_complete(self) -> None:
+        # armed against the finished cycle first: a pipelined request that the parent starts
+        # right away is a new cycle, so it cancels nothing and is not timed out
+        self._arm_header_deadline()
+        super().on_response_complete()
+        if self.transport.is_closing() and self._header_timer is not None:
+            self._header_timer.cancel()
+            self._header_timer = None
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._header_timer is not None:
+            self._header_timer.cancel()
+            self._header_timer = None
+        if self._refused:
+            return
+        super().connection_lost(exc)
+
+
+def guarded_protocol(max_connections: int, header_timeout_s: float) -> type[H11Protocol]:
+    """A protocol class for ``uvicorn.Config(http=...)`` with these limits."""
+    return type(
+        "GuardedH11Protocol",
+        (GuardedH11Protocol,),
+        {
+            "max_connections": max_connections,
+            "header_timeout_s": header_timeout_s,
+            "stats": {"refused": 0, "evicted": 0, "header_timeouts": 0},
+        },
+    )
