@@ -18,6 +18,9 @@ export async function request(method, path, body = undefined, { timeoutMs = 5000
   const token = getToken();
   if (token) headers.Authorization = `Bearer ${token}`;
   if (body !== undefined) headers["Content-Type"] = "application/json";
+  // the console refuses a browser's state change without JSON or this header (cross-site
+  // forms cannot send it; README "Safety")
+  if (method !== "GET") headers["X-Countersteer-Request"] = "1";
   const ctrl = new AbortController();
   const timer = setTimeout(() => ctrl.abort(), timeoutMs);
   try {
@@ -48,6 +51,48 @@ export async function request(method, path, body = undefined, { timeoutMs = 5000
   } finally {
     clearTimeout(timer);
   }
+}
+
+// ---- the e-stop's own path
+// The console's dedicated e-stop listener (its own socket and thread: it answers whatever the
+// web server is doing, README "Safety"); its address comes with every status. A bare POST
+// without headers or body is a "simple" cross-origin request: no preflight, nothing to wait for.
+let estopUrl = null;
+
+export function setEStopUrl(url) {
+  estopUrl = url || null;
+}
+
+async function postListener(url, timeoutMs) {
+  const ctrl = new AbortController();
+  const timer = setTimeout(() => ctrl.abort(), timeoutMs);
+  try {
+    const res = await fetch(url, { method: "POST", signal: ctrl.signal, cache: "no-store" });
+    const data = await res.json().catch(() => ({ message: `HTTP ${res.status}` }));
+    return { ok: res.ok, status: res.status, data, via: "listener" };
+  } catch (err) {
+    return { ok: false, status: 0, data: { code: "unreachable", message: `${url}: ${err}` } };
+  } finally {
+    clearTimeout(timer);
+  }
+}
+
+// Both paths at once (the listener and POST /api/estop); the first that confirms wins.
+export async function estop({ timeoutMs = 1000 } = {}) {
+  const paths = [request("POST", "/api/estop", undefined, { timeoutMs })];
+  if (estopUrl) paths.unshift(postListener(estopUrl, timeoutMs));
+  return new Promise((resolve) => {
+    let pending = paths.length;
+    let last = null;
+    for (const p of paths) {
+      p.then((res) => {
+        pending -= 1;
+        last = res;
+        if (res.ok) resolve(res);
+        else if (pending === 0) resolve(last);
+      });
+    }
+  });
 }
 
 export const get = (path) => request("GET", path);

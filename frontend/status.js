@@ -1,7 +1,7 @@
 // The status bar: mode, fault with reason and remedy, rig, speed, loop rate and lateness,
 // stream health; the e-stop (button and Escape key, focus anywhere) and arm/disarm/reset.
 
-import { errorText, post } from "./api.js";
+import { errorText, estop, post, setEStopUrl } from "./api.js";
 import { STALE_AFTER_MS } from "./stream.js";
 
 const $ = (id) => document.getElementById(id);
@@ -55,7 +55,7 @@ export class StatusBar {
     setTimeout(() => btn.classList.remove("pressed"), 400);
     // Retry a few times: an e-stop that did not arrive must not be mistaken for one that did.
     for (let i = 0; i < 3; i += 1) {
-      const res = await post("/api/estop");
+      const res = await estop();
       if (res.ok) {
         toast(`E-STOP sent (${source}): ${res.data.message}`, "message-estop");
         return;
@@ -73,6 +73,7 @@ export class StatusBar {
 
   update(status) {
     this.status = status;
+    setEStopUrl(status.estop_url);
     const mode = status.mode || "—";
     if (this.modesSeen.at(-1) !== mode) this.modesSeen.push(mode); // transitions, for tests
     const badge = $("mode");

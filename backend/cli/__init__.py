@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 
 # Order shown in --help.
-SUBCOMMANDS = ("serve", "model", "report", "simulate", "identify", "estimate")
+SUBCOMMANDS = ("serve", "estop", "model", "report", "simulate", "identify", "estimate")
 
 
 class UsageError(Exception):
