@@ -14,6 +14,7 @@ from collections.abc import Sequence
 # Order shown in --help.
 SUBCOMMANDS = (
     "serve",
+    "estop",
     "model",
     "report",
     "simulate",
