@@ -143,6 +143,7 @@ class Console:
         self._settings_lock = threading.RLock()
         self.command_timeout_s = COMMAND_TIMEOUT_PERIODS * self.dt + 1.0
         self.lockstep_periods_per_command = COMMAND_TIMEOUT_PERIODS
+        self._stopped = False
         self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
         self.viewer: Any = None
         self.viser_port: int | None = None
@@ -172,17 +173,53 @@ class Console:
         if not self.lockstep:
             self.runtime.start()
 
-    def stop(self) -> None:
-        """Motor to zero, recording closed, threads stopped. Safe to call twice."""
+    def stop(self, reason: str = "shutdown") -> None:
+        """Motor to zero, recording closed, threads stopped. Safe to call twice.
+
+        Driving (RUN, IDENTIFY) is ended by the e-stop first, and an open recording keeps the
+        tick that carries the zero command as its last row; its sidecar's ``ended`` says
+        ``reason`` (``"sigterm"``, ``"shutdown"``, ...) and that last command."""
+        if self._stopped:
+            return
+        self._stopped = True
         try:
+            self._zero_command_tick()
             self.runtime.stop()
         finally:
-            self.recorder.close()
+            self.recorder.close(ended=reason)
             self.identification.close()
             if self.viewer is not None:
                 self.viewer.stop()
                 self.viewer = None
             self.rig.close()
+
+    def _zero_command_tick(self) -> None:
+        """Make sure a tick commanding zero is in the ring (so in any open recording) before
+        the loop stops: an e-stop if the motor may be driven, then wait for that tick."""
+        rt = self.runtime
+        driving = rt.status.mode.value in ("RUN", "IDENTIFY")
+        if driving:
+            rt.request_estop()
+        if self.lockstep:  # no thread: the console takes the tick itself, if it matters
+            if driving or self.recorder.active is not None:
+                self.rig.advance()  # type: ignore[attr-defined]
+                rt.tick()
+            return
+        if not rt.running:
+            return
+        head = rt.ring.head_seq
+        wait_s = max(0.25, 20 * self.dt)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            latest = rt.ring.latest()
+            if latest is not None and latest.seq > head and latest.motor_voltage_v == 0.0:
+                return
+            time.sleep(self.dt / 4)
+        log.error(
+            "stopping: no tick commanded zero within %.2f s; the drive is zeroed directly, "
+            "so the recording's last row is not that zero",
+            wait_s,
+        )
 
     # ------------------------------------------------------------------ helpers
     @property

@@ -109,6 +109,7 @@ class ServedConsole:
             raise AssertionError(f"server did not start:\n{self.output()}") from None
         # an operator holds the lease (RUN and IDENTIFY need one), on its own connection
         self._beat_client = httpx.Client(base_url=self.url, timeout=2.0, headers=self.headers)
+        self._beat()  # held before the first request, then renewed by a thread
         self.operator = HeartbeatThread(self._beat, 0.1, name="test-operator").start()
 
     def _beat(self) -> None:

@@ -177,7 +177,7 @@ class IdentificationManager:
             rec = self._runs.get(cap.run_id)
             if rec is None:  # the loop knew a run this manager did not start (tests)
                 continue
-            self._stop_recording(rec)
+            self._stop_recording(rec, cap.aborted)
             if cap.aborted:
                 rec.state, rec.error = "aborted", cap.aborted
                 self._active = None
@@ -194,10 +194,14 @@ class IdentificationManager:
                 self._active = None
                 rec.ended.set()
 
-    def _stop_recording(self, rec: RunRecord) -> None:
+    def _stop_recording(self, rec: RunRecord, aborted: str | None = None) -> None:
         active = self._console.recorder.active
         if active is not None and active.recording_id == rec.recording_id:
+            # how it ended, for the sidecar: the run's end, a fault, an e-stop, the operator
+            ended = "identification_done"
+            if aborted:
+                ended = aborted.split(":")[0].replace("emergency stop", "estop").replace(" ", "_")
             try:
-                self._console.recorder.stop()
+                self._console.recorder.stop(ended)
             except Exception:
                 log.exception("stopping the recording of %s", rec.run_id)

@@ -5,11 +5,21 @@ a file) and appends whole rows with one ``os.write`` per batch on an unbuffered 
 process killed mid-run leaves complete lines up to the last batch; ``fsync`` about once a second.
 A finished recording has contiguous ``seq``; a gap (the ring overtook the writer) is counted in
 the sidecar, never hidden.
+
+A failed write (a full disk: ``ENOSPC``, a short write that cannot be completed, any I/O
+error) ends the recording as *failed*: the file is cut back to its last complete row (never a
+torn or merged row, so the strict reader reads it), the status and the sidecar say so
+(``complete: false``, ``failed``: the reason and the rows written), ``stop`` answers in the
+error contract, and the next recording starts afresh once there is space. A sidecar that
+cannot be written is retried by the writer thread until it is. The sidecar's ``ended`` says
+how a recording ended (``stopped``, ``sigterm``, ``shutdown``, ``fault``, ``disk_full``, ...)
+and the last command it holds (``last_command_v``: 0.0 when the console stopped the motor).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import math
@@ -27,6 +37,9 @@ from typing import Any
 from backend import __version__
 from backend.control.ring import SampleRing
 from backend.control.telemetry import TELEMETRY_FIELDS, TelemetrySample
+from backend.errors import CountersteerError
+
+Writer = Callable[[int, bytes], int]
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +77,8 @@ class RecordingInfo:
     last_seq: int | None
     gaps: int
     reason: str  # "manual" | "identification:<run id>"
+    failed: dict[str, Any] | None = None  # {"reason", "detail", "rows_written", "at"}
+    ended: dict[str, Any] | None = None  # {"reason", "last_command_v", "last_mode", ...}
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -75,11 +90,38 @@ class RecordingInfo:
             "last_seq": self.last_seq,
             "gaps": self.gaps,
             "reason": self.reason,
+            "failed": self.failed,
+            "ended": self.ended,
         }
 
 
+def _write_all(write: Writer, fd: int, data: bytes) -> int:
+    """Write ``data`` whole, completing short writes; returns the bytes written. A write that
+    makes no progress (0 bytes) raises ENOSPC; an ``OSError`` carries ``written``."""
+    done = 0
+    view = memoryview(data)
+    while done < len(data):
+        try:
+            n = write(fd, view[done:])
+        except OSError as exc:
+            exc.written = done  # type: ignore[attr-defined]
+            raise
+        if n <= 0:
+            exc = OSError(errno.ENOSPC, "short write: no space left on device")
+            exc.written = done  # type: ignore[attr-defined]
+            raise exc
+        done += n
+    return done
+
+
+def _failure_reason(exc: OSError) -> str:
+    return "disk_full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write_error"
+
+
 class _Active:
-    def __init__(self, rec_id: str, folder: Path, reason: str, start_seq: int) -> None:
+    def __init__(
+        self, rec_id: str, folder: Path, reason: str, start_seq: int, write: Writer
+    ) -> None:
         self.rec_id = rec_id
         self.folder = folder
         self.reason = reason
@@ -92,8 +134,18 @@ class _Active:
         self.started_at = datetime.now(UTC).isoformat(timespec="milliseconds")
         self.csv_path = folder / "RUN.csv"
         self.sidecar_path = folder / "RUN.json"
-        self.fd = os.open(self.csv_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        os.write(self.fd, (",".join(COLUMNS) + "\n").encode())
+        self.failed: dict[str, Any] | None = None
+        self.ended: dict[str, Any] | None = None
+        self.last_voltage_v: float | None = None
+        self.last_mode: str | None = None
+        self.fd: int | None = os.open(self.csv_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        header = (",".join(COLUMNS) + "\n").encode()
+        try:
+            _write_all(write, self.fd, header)
+        except OSError:
+            os.close(self.fd)
+            raise
+        self.size = len(header)  # bytes of complete rows: where a failed write is cut back to
         self.last_fsync = time.monotonic()
 
 
@@ -106,14 +158,21 @@ class Recorder:
         data_dir: Path,
         sidecar: Callable[[], dict[str, Any]],
         poll_s: float = 0.1,
+        *,
+        write: Writer = os.write,
+        fsync: Callable[[int], None] = os.fsync,
     ) -> None:
         self._ring = ring
+        self._write = write  # injectable: tests fail it with ENOSPC and short writes
+        self._fsync = fsync
         self.folder = Path(data_dir) / "recordings"
         self.folder.mkdir(parents=True, exist_ok=True)
         self._sidecar = sidecar
         self._poll_s = poll_s
         self._lock = threading.Lock()  # web threads only; the control thread never takes it
         self._active: _Active | None = None
+        self._failed: _Active | None = None  # failed, shown in the status until stopped
+        self._unsaved: list[_Active] = []  # final sidecars still to write (disk full)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
@@ -128,33 +187,78 @@ class Recorder:
             stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
             rec_id = f"{stamp}-{name or uuid.uuid4().hex[:6]}"
             folder = self.folder / rec_id
+            self._retry_sidecars()
+            self._failed = None  # it was said (status, sidecar); a new recording replaces it
             try:
                 folder.mkdir(parents=False, exist_ok=False)
             except FileExistsError:
                 raise RecordingError("exists", f"recording {rec_id} exists") from None
-            active = _Active(rec_id, folder, reason, self._ring.head_seq + 1)
-            self._write_sidecar(active, final=False)
+            try:
+                active = _Active(rec_id, folder, reason, self._ring.head_seq + 1, self._write)
+                self._write_sidecar(active, final=False)
+            except OSError as exc:
+                with contextlib.suppress(OSError):
+                    for f in folder.iterdir():
+                        f.unlink()
+                    folder.rmdir()
+                raise RecordingError(
+                    "recording_failed",
+                    f"cannot start a recording in {self.folder}: {exc.strerror or exc}",
+                    507,
+                ) from None
             self._active = active
             return self._info(active, True)
 
-    def stop(self) -> RecordingInfo:
-        """Stop at the newest sample: everything up to it is written before this returns."""
+    def stop(self, ended: str = "stopped") -> RecordingInfo:
+        """Stop at the newest sample: everything up to it is written before this returns.
+        ``ended`` goes to the sidecar (how it ended). A recording that failed is closed here
+        and answered as an error (507 ``recording_failed``: what is on disk, and why)."""
         with self._lock:
             active = self._active
             if active is None:
-                raise RecordingError("not_recording", "no recording is running")
+                failed = self._failed
+                if failed is None:
+                    raise RecordingError("not_recording", "no recording is running")
+                self._failed = None
+                self._retry_sidecars()
+                raise self._failure_error(failed)
             active.stop_seq = self._ring.head_seq
             self._drain(active)
-            os.fsync(active.fd)
-            os.close(active.fd)
+            if active.failed is None:
+                try:
+                    self._fsync(active.fd)  # type: ignore[arg-type]
+                except OSError as exc:
+                    self._fail(active, exc)
+            if active.failed is not None:
+                self._failed = None
+                raise self._failure_error(active)
+            os.close(active.fd)  # type: ignore[arg-type]
+            active.fd = None
             self._active = None
-            self._write_sidecar(active, final=True)
+            active.ended = self._ended(active, ended)
+            try:
+                self._write_sidecar(active, final=True)
+            except OSError as exc:
+                self._unsaved.append(active)
+                raise RecordingError(
+                    "sidecar_failed",
+                    f"recording {active.rec_id}: all {active.rows} rows are in RUN.csv, but its "
+                    f"sidecar could not be written ({exc.strerror or exc}); it is retried "
+                    "until there is space",
+                    507,
+                    recording=self._info(active, False).as_dict(),
+                ) from None
             return self._info(active, False)
 
     @property
     def active(self) -> RecordingInfo | None:
+        """The running recording, or the one that failed (``failed`` set) until it is
+        stopped or a new one starts."""
         a = self._active
-        return self._info(a, True) if a else None
+        if a is not None:
+            return self._info(a, True)
+        f = self._failed
+        return self._info(f, False) if f is not None else None
 
     def list(self) -> list[RecordingInfo]:
         out = []
@@ -177,6 +281,11 @@ class Recorder:
             )
             if not meta.get("complete"):  # interrupted (crash): the CSV itself is the truth
                 rows, first, last = _scan_csv(folder / "RUN.csv")
+            failed = meta.get("failed")
+            if failed:
+                note = f" (failed: {failed.get('reason', '?')})"
+            else:
+                note = "" if meta.get("complete") else " (interrupted)"
             out.append(
                 RecordingInfo(
                     recording_id=folder.name,
@@ -188,8 +297,9 @@ class Recorder:
                     first_seq=first,
                     last_seq=last,
                     gaps=int(meta.get("gaps", 0) or 0),
-                    reason=meta.get("reason", "")
-                    + ("" if meta.get("complete") else " (interrupted)"),
+                    reason=meta.get("reason", "") + note,
+                    failed=failed or None,
+                    ended=meta.get("ended"),
                 )
             )
         return out
@@ -200,31 +310,40 @@ class Recorder:
                 return info
         raise RecordingError("not_found", f"no recording {rec_id!r}")
 
-    def close(self) -> None:
-        """Stop the writer; an active recording is stopped and closed cleanly first."""
+    def close(self, ended: str = "shutdown") -> None:
+        """Stop the writer; an active recording is stopped and closed cleanly first (``ended``:
+        why, for its sidecar)."""
         if self._active is not None:
-            with contextlib.suppress(RecordingError):
-                self.stop()
+            try:
+                self.stop(ended)
+            except RecordingError as exc:
+                log.error("closing the recording: %s", exc)
         self._stop.set()
         self._thread.join(2.0)
+        with self._lock:
+            self._retry_sidecars()
+        for a in self._unsaved:
+            log.error("recording %s: sidecar never written (disk full?)", a.rec_id)
 
     # ------------------------------------------------------------------ writer thread
     def _run(self) -> None:
         while not self._stop.wait(self._poll_s):
             with self._lock:
+                self._retry_sidecars()
                 a = self._active
                 if a is None:
                     continue
-                try:
-                    self._drain(a)
-                    if time.monotonic() - a.last_fsync > 1.0:
-                        os.fsync(a.fd)
-                        a.last_fsync = time.monotonic()
-                except OSError:
-                    log.exception("recording %s: write failed", a.rec_id)
+                self._drain(a)
+                if a.failed is None and time.monotonic() - a.last_fsync > 1.0:
+                    try:
+                        self._fsync(a.fd)  # type: ignore[arg-type]
+                    except OSError as exc:
+                        self._fail(a, exc)
+                    a.last_fsync = time.monotonic()
 
     def _drain(self, a: _Active) -> None:
-        while True:
+        """Append the ring's new samples as whole rows; a failed write fails the recording."""
+        while a.failed is None:
             read = self._ring.read_since(a.next_seq - 1, limit=2000)
             samples = read.samples
             if a.stop_seq is not None:
@@ -232,14 +351,97 @@ class Recorder:
             a.gaps += read.gap
             if not samples:
                 return
-            os.write(a.fd, "".join(format_row(s) for s in samples).encode())
-            if a.first_seq is None:
-                a.first_seq = samples[0].seq
-            a.last_seq = samples[-1].seq
-            a.rows += len(samples)
-            a.next_seq = samples[-1].seq + 1
+            rows = [format_row(s).encode() for s in samples]
+            try:
+                _write_all(self._write, a.fd, b"".join(rows))  # type: ignore[arg-type]
+                complete = len(rows)
+            except OSError as exc:
+                written = getattr(exc, "written", 0)
+                complete, kept = 0, 0
+                for r in rows:  # the rows that made it whole; a torn one is cut off
+                    if kept + len(r) > written:
+                        break
+                    kept += len(r)
+                    complete += 1
+                self._account(a, samples[:complete], sum(len(r) for r in rows[:complete]))
+                self._fail(a, exc)
+                return
+            self._account(a, samples, sum(len(r) for r in rows))
             if len(read.samples) < 2000 or (a.stop_seq is not None and a.last_seq >= a.stop_seq):
                 return
+
+    @staticmethod
+    def _account(a: _Active, samples: list[TelemetrySample], nbytes: int) -> None:
+        if not samples:
+            return
+        if a.first_seq is None:
+            a.first_seq = samples[0].seq
+        a.last_seq = samples[-1].seq
+        a.rows += len(samples)
+        a.next_seq = samples[-1].seq + 1
+        a.size += nbytes
+        a.last_voltage_v = samples[-1].motor_voltage_v
+        a.last_mode = samples[-1].mode
+
+    def _fail(self, a: _Active, exc: OSError) -> None:
+        """The recording ends failed: cut back to its last complete row, closed, said."""
+        reason = _failure_reason(exc)
+        detail = exc.strerror or str(exc)
+        log.error("recording %s failed (%s: %s) after %d rows", a.rec_id, reason, detail, a.rows)
+        if a.fd is not None:
+            with contextlib.suppress(OSError):
+                os.ftruncate(a.fd, a.size)  # a torn row never stays (truncating frees space)
+            with contextlib.suppress(OSError):
+                os.close(a.fd)
+            a.fd = None
+        a.failed = {
+            "reason": reason,
+            "detail": detail,
+            "rows_written": a.rows,
+            "last_seq": a.last_seq,
+            "at": datetime.now(UTC).isoformat(timespec="milliseconds"),
+        }
+        a.ended = self._ended(a, reason)
+        if self._active is a:
+            self._active = None
+            self._failed = a
+        try:
+            self._write_sidecar(a, final=True)
+        except OSError:
+            self._unsaved.append(a)  # retried by the writer thread until there is space
+
+    def _failure_error(self, a: _Active) -> RecordingError:
+        f = a.failed or {}
+        where = (
+            f"the file holds {a.rows} complete rows (seq {a.first_seq}..{a.last_seq})"
+            if a.rows
+            else "the file holds no rows"
+        )
+        return RecordingError(
+            "recording_failed",
+            f"recording {a.rec_id} failed: {f.get('reason')} ({f.get('detail')}); {where}, "
+            "readable up to its last complete row; a new recording can start once there is "
+            "space",
+            507,
+            recording=self._info(a, False).as_dict(),
+        )
+
+    @staticmethod
+    def _ended(a: _Active, reason: str) -> dict[str, Any]:
+        return {
+            "reason": reason,
+            "last_command_v": a.last_voltage_v,
+            "last_mode": a.last_mode,
+            "last_seq": a.last_seq,
+        }
+
+    def _retry_sidecars(self) -> None:
+        for a in list(self._unsaved):
+            try:
+                self._write_sidecar(a, final=True)
+            except OSError:
+                return
+            self._unsaved.remove(a)
 
     def _write_sidecar(self, a: _Active, final: bool) -> None:
         meta = {
@@ -247,7 +449,9 @@ class Recorder:
             "reason": a.reason,
             "started_at": a.started_at,
             "stopped_at": datetime.now(UTC).isoformat(timespec="milliseconds") if final else None,
-            "complete": final,
+            "complete": final and a.failed is None,
+            "failed": a.failed,
+            "ended": a.ended,
             "software_version": __version__,
             "columns": list(COLUMNS),
             "rows": a.rows,
@@ -257,7 +461,15 @@ class Recorder:
             **self._sidecar(),
         }
         tmp = a.sidecar_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(meta, indent=2, default=str))
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            try:
+                _write_all(self._write, fd, json.dumps(meta, indent=2, default=str).encode())
+            finally:
+                os.close(fd)
+        except OSError:
+            tmp.unlink(missing_ok=True)  # the previous sidecar stays whole
+            raise
         os.replace(tmp, a.sidecar_path)
 
     def _info(self, a: _Active, active: bool) -> RecordingInfo:
@@ -272,6 +484,8 @@ class Recorder:
             last_seq=a.last_seq,
             gaps=a.gaps,
             reason=a.reason,
+            failed=a.failed,
+            ended=a.ended,
         )
 
 
@@ -294,7 +508,11 @@ def _scan_csv(path: Path) -> tuple[int, int | None, int | None]:
     return len(seqs), (seqs[0] if seqs else None), (seqs[-1] if seqs else None)
 
 
-class RecordingError(Exception):
-    def __init__(self, code: str, message: str) -> None:
-        super().__init__(message)
-        self.code = code
+class RecordingError(CountersteerError):
+    """A refused or failed recording operation (404 ``not_found``, 507 a failed write, else
+    409), in the error contract."""
+
+    def __init__(self, code: str, message: str, status: int | None = None, **extra: Any) -> None:
+        if status is None:
+            status = 404 if code == "not_found" else 409
+        super().__init__(code, message, status, **extra)
