@@ -284,3 +284,35 @@ def test_the_threaded_loop_stops_a_lapsed_lease_by_itself(tmp_path):
         assert all(s.motor_voltage_v == 0.0 for s in samples[first:])
     finally:
         c.stop()
+
+
+# ---------------------------------------------------------------------- the served process
+@pytest.mark.slow
+def test_served_console_stops_by_itself_when_the_heartbeats_stop(tmp_path):
+    """`countersteer serve` in RUN with a recording: the test's operator stops beating (as a
+    closed dashboard or a dead script would) and sends nothing else; the server's own loop
+    latches OPERATOR_LOST and the recording shows the command at zero from that tick on."""
+    from test_reliability_server import ServedConsole, wait_for
+
+    srv = ServedConsole(tmp_path / "data")
+    try:
+        assert srv.post("/api/arm").json()["mode"] == "RUN"
+        assert srv.put("/api/rider", json={"profile": "step", "torque_nm": 5.0}).status_code == 200
+        rec = srv.post("/api/recordings/start", json={"name": "deadman"}).json()
+        wait_for(lambda: srv.status()["recording"]["rows"] > 50, 10.0)
+        srv.operator.stop()
+        timeout_s = srv.status()["operator"]["timeout_s"]
+        st = srv.wait_mode("FAULT", timeout_s + 10.0)
+        assert st["fault"]["code"] == "OPERATOR_LOST", st["fault"]
+        assert st["operator"]["alive"] is False
+        done = srv.post("/api/recordings/stop").json()
+        text = srv.get(f"/api/recordings/{rec['recording_id']}/run.csv").text
+        rows = [line.split(",") for line in text.strip().split("\n")]
+        header, rows = rows[0], rows[1:]
+        mode, volt = header.index("mode"), header.index("voltage_v")
+        first = next(i for i, r in enumerate(rows) if r[mode] == "FAULT")
+        assert any(float(r[volt]) != 0.0 for r in rows[:first])
+        assert all(float(r[volt]) == 0.0 for r in rows[first:])
+        assert done["rows"] == len(rows)
+    finally:
+        srv.stop()
