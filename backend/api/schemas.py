@@ -48,6 +48,7 @@ _ERROR_WHEN = {
     415: "state changes need a JSON body",
     422: "a value out of range or of the wrong type; nothing changed",
     503: "the control loop did not answer in time",
+    507: "a write to the data directory failed (e.g. disk full): what is on disk is said",
 }
 
 

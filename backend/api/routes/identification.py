@@ -68,7 +68,7 @@ def abort_identification(console: ConsoleDep, run_id: str) -> dict[str, Any]:
     "/api/identification/{run_id}/apply",
     response_model=sc.Applied,
     dependencies=AUTH,
-    responses=sc.error_responses(401, 404, 409, 422, 503),
+    responses=sc.error_responses(401, 404, 409, 422, 503, 507),
 )
 def apply_identification(
     console: ConsoleDep, run_id: str, body: sc.ApplyRequest | None = None

@@ -23,7 +23,7 @@ def recordings(console: ConsoleDep) -> dict[str, Any]:
     "/api/recordings/start",
     response_model=sc.Recording,
     dependencies=AUTH,
-    responses=sc.error_responses(401, 409, 422),
+    responses=sc.error_responses(401, 409, 422, 507),
 )
 def start_recording(console: ConsoleDep, body: sc.RecordingStart | None = None) -> dict[str, Any]:
     """Start recording every telemetry sample to RUN.csv + RUN.json."""
@@ -34,7 +34,7 @@ def start_recording(console: ConsoleDep, body: sc.RecordingStart | None = None) 
     "/api/recordings/stop",
     response_model=sc.Recording,
     dependencies=AUTH,
-    responses=sc.error_responses(401, 409),
+    responses=sc.error_responses(401, 409, 507),
 )
 def stop_recording(console: ConsoleDep) -> dict[str, Any]:
     """Stop the active recording; every sample up to now is on disk when this returns."""
