@@ -296,6 +296,8 @@ def test_served_console_stops_by_itself_when_the_heartbeats_stop(tmp_path):
 
     srv = ServedConsole(tmp_path / "data")
     try:
+        # a start-up stall on a loaded machine may have latched SENSOR_STALE: back to IDLE
+        wait_for(lambda: srv.post("/api/reset") and srv.status()["mode"] == "IDLE", 10.0, 0.2)
         assert srv.post("/api/arm").json()["mode"] == "RUN"
         assert srv.put("/api/rider", json={"profile": "step", "torque_nm": 5.0}).status_code == 200
         rec = srv.post("/api/recordings/start", json={"name": "deadman"}).json()
@@ -314,5 +316,40 @@ def test_served_console_stops_by_itself_when_the_heartbeats_stop(tmp_path):
         assert any(float(r[volt]) != 0.0 for r in rows[:first])
         assert all(float(r[volt]) == 0.0 for r in rows[first:])
         assert done["rows"] == len(rows)
+    finally:
+        srv.stop()
+
+
+@pytest.mark.slow
+def test_the_python_clients_lease_holds_run_and_lapses_when_released(tmp_path):
+    """`CountersteerClient.lease()` keeps RUN going well past the timeout; after the block
+    the beats stop and the served loop stops the motor by itself."""
+    import time
+
+    from test_reliability_server import ServedConsole, wait_for
+
+    from backend.client import CountersteerClient
+
+    # 1.5 s: long enough for this shared machine's stalls, short enough to outlast in the test
+    srv = ServedConsole(tmp_path / "data", env={"COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "1.5"})
+    srv.operator.stop()  # the harness's own operator leaves: the client is the only one
+    try:
+        # a start-up stall on a loaded machine may have latched SENSOR_STALE: back to IDLE
+        wait_for(lambda: srv.post("/api/reset") and srv.status()["mode"] == "IDLE", 10.0, 0.2)
+        with CountersteerClient(srv.url) as cs:
+            with pytest.raises(Exception) as exc:  # no lease yet (the harness's has lapsed)
+                wait_for(lambda: not cs.status()["operator"]["alive"], 10.0)
+                cs.arm()
+            assert getattr(exc.value, "code", None) == "no_operator", (exc.value, cs.status())
+            with cs.lease("script") as beats:
+                assert beats.period_s == pytest.approx(1.5 / 4)
+                assert cs.arm()["mode"] == "RUN"
+                t0 = time.monotonic()
+                while time.monotonic() - t0 < 4.0:  # > 2 timeouts: the beats keep it alive
+                    assert cs.status()["mode"] == "RUN"
+                    time.sleep(0.2)
+                assert cs.status()["operator"]["holder"] == "script"
+            st = wait_for(lambda: (s := cs.status())["mode"] == "FAULT" and s, 10.0)
+            assert st["fault"]["code"] == "OPERATOR_LOST"
     finally:
         srv.stop()
