@@ -20,6 +20,7 @@ import numpy as np
 from backend import __version__
 from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, ObserverConfig, build_design, observer_poles
+from backend.control.events import EventLog
 from backend.control.identification_manager import IdentificationManager
 from backend.control.operator import LeaseView, OperatorLease
 from backend.control.parameters import ParameterSet, ParameterStore, table1
@@ -54,32 +55,12 @@ class AppliedSettings:
 
 
 def make_rig(settings: Settings, lockstep: bool = False) -> Rig:
-    """The rig named in the settings; stale-frame timeouts follow the loop's watchdog."""
-    from backend.rig.can_rig import CanRigConfig
+    """The rig named in the settings (backend/rig/registry.py). ``lockstep`` is kept for
+    callers of old: the simulated rig is always stepped (by the loop, or by the caller)."""
+    from backend.rig.registry import make_rig as build
 
-    period = 1.0 / settings.loop.rate_hz
-    stale_s = (settings.rig.stale_periods + 0.5) * period
-    if settings.rig.kind == "simulated":
-        from backend.rig.sim_drive import SimDriveConfig
-        from backend.rig.simulated import SimulatedRig
-
-        return SimulatedRig(
-            lockstep=lockstep,
-            drive_config=SimDriveConfig(
-                period_s=period, watchdog_periods=settings.rig.sim_drive_watchdog_periods
-            ),
-            rig_config=CanRigConfig(measurement_timeout_s=stale_s),
-        )
-    from backend.rig.can_rig import CanRig
-
-    return CanRig(
-        CanRigConfig(
-            interface=settings.rig.can_interface,
-            channel=settings.rig.can_channel,
-            bitrate=settings.rig.can_bitrate,
-            measurement_timeout_s=stale_s,
-        )
-    )
+    del lockstep
+    return build(settings)
 
 
 class Console:
@@ -124,18 +105,26 @@ class Console:
             applied.parameters, applied.gains, applied.observer, settings.bike.speed_m_s
         )
         self.rig = rig if rig is not None else make_rig(settings, lockstep=lockstep)
+        if lockstep and self.rig.stepper is None:
+            raise ConsoleError(
+                "not_steppable",
+                f"a lockstep console needs a {self.rig.kind} "
+                "rig that can be stepped (capability 'stepping')",
+            )
         self.identification = IdentificationManager(self)
         # the deadman's clock: wall (monotonic) when threaded, the tick count in lockstep
         self.operator = OperatorLease(
             settings.safety.operator_timeout_s,
             clock_ns=(lambda: self.runtime.lockstep_clock_ns()) if lockstep else time.monotonic_ns,
         )
+        self.events = EventLog(self.data_dir)
         self.runtime = ControlRuntime(
             settings,
             self.rig,
             design,
             on_identification_done=self.identification.on_capture,
             operator=self.operator,
+            events=self.events,
         )
         self.runtime.applied = applied
         # One writer of the design at a time (gains, observer, speed, parameters): build, submit,
@@ -145,6 +134,8 @@ class Console:
         self.lockstep_periods_per_command = COMMAND_TIMEOUT_PERIODS
         self._stopped = False
         self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
+        if self.rig.rider is not None:  # the simulated balancing rider watches the virtual bike
+            self.rig.rider.set_bike_source(self.runtime.bike_view)
         self.viewer: Any = None
         self.viser_port: int | None = None
         self._with_viewer = with_viewer
@@ -171,6 +162,7 @@ class Console:
         gc.collect()
         gc.freeze()
         if not self.lockstep:
+            self.events.start()
             self.runtime.start()
 
     def stop(self, reason: str = "shutdown") -> None:
@@ -192,6 +184,7 @@ class Console:
                 self.viewer.stop()
                 self.viewer = None
             self.rig.close()
+            self.events.stop()  # after the loop: its last events reach the file
 
     def _zero_command_tick(self) -> None:
         """Make sure a tick commanding zero is in the ring (so in any open recording) before
@@ -261,9 +254,10 @@ class Console:
         A command the loop has not taken within ``command_timeout_s`` is cancelled: the loop
         skips a cancelled command, so a 503 ``loop_not_responding`` is never applied later."""
         self.runtime.submit(command)
-        if self.lockstep:  # no threads: run the drive and the loop until the command is taken
+        stepper = self.rig.stepper
+        if self.lockstep and stepper is not None:  # no threads: step drive and loop until taken
             for _ in range(self.lockstep_periods_per_command):
-                self.rig.advance()  # type: ignore[attr-defined]
+                stepper.advance()
                 self.runtime.tick()
                 if command.future.done():
                     break
@@ -282,6 +276,10 @@ class Console:
                 return command.future.result(timeout=self.command_timeout_s)
         except cmd.CommandRefusedError as exc:
             raise ConsoleError(exc.code, str(exc)) from None
+
+    def _event(self, event_kind: str, text: str, /, **data: Any) -> None:
+        """An event of an operation done from the web/CLI side, at the loop's current time."""
+        self.events.append(event_kind, text, self.runtime.status.time_s, **data)
 
     def latest(self) -> TelemetrySample | None:
         return self.runtime.ring.latest()
@@ -316,6 +314,10 @@ class Console:
     def reset(self) -> tuple[str, str]:
         return self._mode_command(cmd.Reset())
 
+    def reset_bike(self) -> tuple[str, str]:
+        """Virtual bike upright; a latched fault whose cause is gone is reset too."""
+        return self._mode_command(cmd.ResetBike())
+
     def set_speed(self, speed_m_s: float) -> float:
         b = self.settings.bike
         if not (math.isfinite(speed_m_s) and b.min_speed_m_s <= speed_m_s <= b.max_speed_m_s):
@@ -327,6 +329,7 @@ class Console:
         model = sharp.discretize(self.sharp_params, float(speed_m_s), self.dt)
         with self._settings_lock:
             self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
+        self._event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
         return float(speed_m_s)
 
     def check_gains(self, gains: pid.PidGains) -> list[complex]:
@@ -364,7 +367,12 @@ class Console:
                 raise ConsoleError("validation_error", str(exc), 422) from None
             self.check_gains(new)
             self._apply_design(replace(self.runtime.design, pid=new), gains=new)
-            return new
+        self._event(
+            "gains",
+            "gains " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()),
+            **{k: float(v) for k, v in changes.items()},
+        )
+        return new
 
     def set_observer(self, config: ObserverConfig) -> ObserverConfig:
         if config.kind not in ("luenberger", "kalman"):
@@ -374,28 +382,43 @@ class Console:
             if replace(config, kind=self.observer_config.kind) == self.observer_config:
                 # only the active kind changes: both observers already run, nothing restarts
                 self._apply_design(replace(current, observer_kind=config.kind), observer=config)
+                self._event("observer", f"observer {config.kind}", **config.as_dict())
                 return config
             try:
                 design = self._design(self.parameters, self.gains, config, current.bike.speed_m_s)
             except ValueError as exc:
                 raise ConsoleError("observer_design_failed", str(exc), 422) from None
             self._apply_design(replace(design, bike=current.bike), observer=config)
-            return config
+        self._event(
+            "observer",
+            f"observer {config.kind} redesigned (settling {config.settling_time_s:g} s)",
+            **config.as_dict(),
+        )
+        return config
 
     def observer_poles(self) -> list[complex]:
         return observer_poles(self.runtime.design)
 
     def set_rider(self, profile: RiderProfile) -> RiderProfile:
-        if not hasattr(self.rig, "set_rider"):
+        if self.rig.rider is None:
             raise ConsoleError(
                 "not_simulated", "the virtual rider exists only on the simulated rig"
             )
         self._run(cmd.SetRider(profile=profile))
+        self._event(
+            "rider",
+            f"rider {profile.kind} {profile.torque_nm:g} N m"
+            + (" + balancing" if profile.balance else ""),
+            profile=profile.kind,
+            torque_nm=profile.torque_nm,
+            balance=profile.balance,
+        )
         return profile
 
     def inject_fault(self, kind: str, frames: list[str], count: int | None, delay: int) -> None:
         """Simulated rig only: break the drive's side of the bus (fault-injection tests)."""
-        if not hasattr(self.rig, "inject"):
+        injector = self.rig.fault_injector
+        if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
         from backend.rig.codec import FrameName
         from backend.rig.sim_drive import FaultInjection
@@ -409,12 +432,13 @@ class Console:
             )
         except ValueError as exc:
             raise ConsoleError("validation_error", str(exc), 422) from None
-        self.rig.inject(injection)
+        injector.inject(injection)
 
     def clear_faults(self) -> None:
-        if not hasattr(self.rig, "clear_injections"):
+        injector = self.rig.fault_injector
+        if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
-        self.rig.clear_injections()
+        injector.clear_injections()
 
     def apply_parameters(self, params: ParameterSet) -> ParameterSet:
         """Redesign observers for new parameters (refused if the gains would be unstable with
@@ -452,6 +476,12 @@ class Console:
                 except OSError:
                     log.exception("the previous parameter set could not be put back")
                 raise
+        self._event(
+            "parameters",
+            f"parameters J_eq = {params.inertia_kg_m2:.4g}, "
+            f"β'_eq = {params.viscous_nm_s_per_rad:.4g}, β_s = {params.coulomb_nm:.4g}",
+            **params.as_dict(),
+        )
         return params
 
     def sidecar(self) -> dict[str, Any]:

@@ -38,10 +38,11 @@ class ValidationErrorBody(ErrorBody):
     errors: list[FieldError] = Field(default_factory=list)
 
 
-_ERROR_WHEN = {
+ERROR_WHEN = {
     400: "malformed request, or a Host this console does not serve",
     401: "missing or wrong bearer token",
     403: "cross-site request refused",
+    408: "the body did not arrive in time",
     404: "no such resource",
     409: "refused in the console's current state",
     413: "request body over the size limit",
@@ -55,7 +56,7 @@ _ERROR_WHEN = {
 def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` for the error statuses a route can answer."""
     return {
-        s: {"model": ValidationErrorBody if s == 422 else ErrorBody, "description": _ERROR_WHEN[s]}
+        s: {"model": ValidationErrorBody if s == 422 else ErrorBody, "description": ERROR_WHEN[s]}
         for s in statuses
     }
 
@@ -138,6 +139,8 @@ class RiderBody(Body):
     # The simulated hand must stay resolvable by the simulator's 0.25 ms internal step.
     stiffness_nm_per_rad: float = Field(300.0, ge=0.0, le=5000.0, allow_inf_nan=False)
     damping_nm_s_per_rad: float = Field(3.0, ge=0.0, le=50.0, allow_inf_nan=False)
+    # A virtual rider who keeps the bike up (LQR on the Sharp model), the profile on top.
+    balance: bool = False
 
 
 class IdentificationRequest(Body):
@@ -287,6 +290,9 @@ class Status(View):
     drive_state: str | None
     viser_url: str | None
     viser_port: int | None
+    estop_url: str | None = Field(
+        None, description="POST here to e-stop through the dedicated listener (own thread)"
+    )
     version: str
 
 
@@ -315,6 +321,22 @@ class Telemetry(View):
 
 class Speed(View):
     speed_m_s: float
+
+
+class Event(View):
+    seq: int
+    time_s: float = Field(description="control time, the plots' time axis [s]")
+    wall_time_s: float = Field(description="Unix time [s]")
+    kind: str = Field(examples=["fault"])
+    text: str = Field(examples=["SENSOR_STALE: no new measurement for 26 periods (0.260 s)"])
+    data: dict[str, Any] | None = None
+
+
+class Events(View):
+    events: list[Event]
+    head_seq: int
+    write_errors: int = Field(description="failed writes of events.jsonl (retried)")
+    last_write_error: str | None
 
 
 class SimFaultInjected(View):

@@ -3,6 +3,7 @@
 from backend.api.routes import (
     commands,
     control,
+    events,
     identification,
     operator,
     parameters,
@@ -22,6 +23,7 @@ ROUTERS = (
     identification.router,
     parameters.router,
     recordings.router,
+    events.router,
 )
 
 __all__ = ["ROUTERS"]
