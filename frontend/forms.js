@@ -1,6 +1,8 @@
 // Small helpers for the settings forms: labelled fields with an error slot next to each,
 // values sent as typed (the backend validates), and the backend's 422 errors shown per field.
 
+import { clearToast } from "./status.js";
+
 export function el(tag, attrs = {}, ...children) {
   const node = document.createElement(tag);
   for (const [k, v] of Object.entries(attrs)) {
@@ -91,9 +93,17 @@ export function showErrors(prefix, inputs, res, sentFields = []) {
       placed = true;
     }
   }
-  if (!placed) for (const name of sentFields) inputs[name]?.classList.add("invalid");
   const msg = res.status === 401 ? "unauthorized: enter the access token" : d.message || d.code;
+  // A refusal without errors[] that concerns one field (e.g. a speed beyond the configured
+  // range) is said next to that field too.
+  const sent = sentFields.filter((n) => inputs[n]);
+  if (!placed && sent.length === 1 && res.status !== 401) {
+    const slot = document.getElementById(`${prefix}-${sent[0]}-error`);
+    if (slot) slot.textContent = msg || `HTTP ${res.status}`;
+  }
+  if (!placed) for (const name of sent) inputs[name].classList.add("invalid");
   document.getElementById(`${prefix}-form-error`).textContent = msg || `HTTP ${res.status}`;
+  clearToast(); // an earlier "applied" message must not stand next to a refusal
 }
 
 export function poleText(p) {

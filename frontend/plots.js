@@ -8,6 +8,7 @@ import uPlot from "/vendor/uplot/uPlot.esm.js";
 const DEG = 180 / Math.PI;
 export const MAX_WINDOW_S = 120; // kept in memory whatever window is shown
 const REDRAW_MS = 50; // 20 redraws a second is plenty for the eye and cheap for the CPU
+const URGENT_MS = 120;
 const AXIS_SIZE = 55; // px for each y axis
 const LABEL_SIZE = 18; // px for each y axis label (the same on both sides of every chart)
 const MIN_PLOT_H = 90; // below this a chart is unreadable: the page scrolls instead
@@ -160,8 +161,16 @@ export class LivePlots {
     this.build();
     this.resizeObserver = new ResizeObserver(() => this.resize());
     this.resizeObserver.observe(container);
+    // An urgent repaint elsewhere (the e-stop's badge) must not wait behind a redraw of the
+    // charts: they skip the frames of the next URGENT_MS.
+    this.deferUntil = 0;
+    document.addEventListener("countersteer-urgent", () => {
+      this.deferUntil = performance.now() + URGENT_MS;
+    });
     const loop = (now) => {
-      if (this.dirty && (!this.paused || this.replay) && now - this.lastDraw >= REDRAW_MS) this.draw(now);
+      if (this.dirty && (!this.paused || this.replay) && now - this.lastDraw >= REDRAW_MS && now >= this.deferUntil) {
+        this.draw(now);
+      }
       requestAnimationFrame(loop);
     };
     requestAnimationFrame(loop);
@@ -402,21 +411,56 @@ export class LivePlots {
     const entry = u.countersteer;
     if (!entry || !entry.markers) return;
     const { min, max } = u.scales.x;
-    const nodes = [];
+    // One element per event, kept across redraws (only moved): hovering one stays possible.
+    const nodes = entry.markerNodes || (entry.markerNodes = new Map());
+    const visible = new Set();
     for (const e of this.events) {
       if (min == null || e.time_s < min || e.time_s > max) continue;
-      const x = u.valToPos(e.time_s, "x");
-      const m = document.createElement("div");
-      m.className = `event-marker event-${e.kind}`;
-      m.style.left = `${x}px`;
-      m.style.background = EVENT_COLORS[e.kind] || "#888";
-      const text = `${e.kind} at t = ${Number(e.time_s).toFixed(2)} s: ${e.text}`;
-      m.title = text;
-      m.dataset.text = text;
-      m.dataset.seq = String(e.seq);
-      nodes.push(m);
+      visible.add(e.seq);
+      let m = nodes.get(e.seq);
+      if (!m) {
+        m = document.createElement("div");
+        m.className = `event-marker event-${e.kind}`;
+        m.style.background = EVENT_COLORS[e.kind] || "#888";
+        const text = `${e.kind} at t = ${Number(e.time_s).toFixed(2)} s: ${e.text}`;
+        m.title = text;
+        m.dataset.text = text;
+        m.dataset.seq = String(e.seq);
+        m.addEventListener("mouseenter", () => this.showTip(entry, m, text));
+        m.addEventListener("mouseleave", () => this.hideTip(entry));
+        nodes.set(e.seq, m);
+        entry.markers.append(m);
+      }
+      m.style.left = `${u.valToPos(e.time_s, "x")}px`;
     }
-    entry.markers.replaceChildren(...nodes);
+    for (const [seq, m] of nodes) {
+      if (!visible.has(seq)) {
+        m.remove();
+        nodes.delete(seq);
+      }
+    }
+  }
+
+  // The marker's text next to it (a box of the chart's own: uPlot clips its overlay).
+  showTip(entry, marker, text) {
+    let tip = entry.box.querySelector(".event-tip");
+    if (!tip) {
+      tip = document.createElement("div");
+      tip.className = "event-tip";
+      tip.setAttribute("role", "tooltip");
+      entry.box.append(tip);
+    }
+    tip.textContent = text;
+    const boxRect = entry.box.getBoundingClientRect();
+    const m = marker.getBoundingClientRect();
+    tip.style.left = `${Math.min(m.left - boxRect.left + 6, boxRect.width - 260)}px`;
+    tip.style.top = `${m.top - boxRect.top + 4}px`;
+    tip.hidden = false;
+  }
+
+  hideTip(entry) {
+    const tip = entry.box.querySelector(".event-tip");
+    if (tip) tip.hidden = true;
   }
 
   setWindow(seconds) {

@@ -28,6 +28,13 @@ export function toast(text, kind = "info") {
   }, 8000);
 }
 
+export function clearToast() {
+  const el = $("message");
+  clearTimeout(toast.timer);
+  el.textContent = "";
+  el.className = "message";
+}
+
 export class StatusBar {
   constructor(stream) {
     this.stream = stream;
@@ -67,6 +74,7 @@ export class StatusBar {
 
   async estop(source) {
     const pressed = performance.now();
+    document.dispatchEvent(new Event("countersteer-urgent")); // the charts wait, the badge first
     this.estopsRequested += 1;
     const btn = $("estop");
     btn.classList.add("pressed");

@@ -13,6 +13,22 @@
 
 const SHOW_KEY = "countersteer.view3d";
 
+// The 3D view on another *site* than the page: 127.0.0.1 and localhost are the same machine but
+// different sites, so the browser's site isolation puts viser's WebGL in a renderer process of
+// its own. On one site (only the port differs) it shares this page's main thread, and software
+// WebGL then delays everything here, the e-stop's feedback included (measured: 0.1-0.5 s, once
+// 26 s while viser loaded; bench/results/dashboard.md).
+export function crossSiteUrl(url, pageHost = location.hostname) {
+  try {
+    const u = new URL(url);
+    const loopback = { "127.0.0.1": "localhost", localhost: "127.0.0.1" };
+    if (u.hostname === pageHost && loopback[u.hostname]) u.hostname = loopback[u.hostname];
+    return u.toString().replace(/\/$/, "");
+  } catch {
+    return url;
+  }
+}
+
 export function softwareRendering() {
   try {
     const gl = document.createElement("canvas").getContext("webgl");
@@ -57,7 +73,7 @@ export class ViewerPanel {
   }
 
   update(status) {
-    const url = status.viser_url || null;
+    const url = status.viser_url ? crossSiteUrl(status.viser_url) : null;
     if (url === this.url) return;
     this.url = url;
     this.render();

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import socket
@@ -148,7 +149,11 @@ def open_page(browser, base_url: str, record: PageRecord, *, view3d: bool = Fals
     width = 1100 if view3d else 1600
     context = browser.new_context(viewport={"width": width, "height": 1250})
     choice = "on" if view3d else "off"
-    context.add_init_script(f"localStorage.setItem('countersteer.view3d', '{choice}')")
+    # the page only: the init script runs in every frame, and the 3D view's (another site)
+    # may not touch storage
+    context.add_init_script(
+        f"if (window === window.top) localStorage.setItem('countersteer.view3d', '{choice}')"
+    )
 
     def guard(route) -> None:  # type: ignore[no-untyped-def]
         host = route.request.url.split("/")[2].split(":")[0]
@@ -197,3 +202,60 @@ def settle(server: Server, control_time_s: float = 2.0, timeout_s: float = 10.0)
                 raise AssertionError(f"console ran less than {control_time_s} s in {timeout_s} s")
             time.sleep(0.1)
         bring_to_idle(api)
+
+
+# --- e-stop feedback latency (the browser test and bench/bench_dashboard.py) -----------------
+
+# Armed before each press: the press's event timestamp, and the first animation frame after the
+# badge says ESTOP (the frame that paints it), both on the page's performance.now() clock.
+ESTOP_PROBE_JS = """() => {
+  const w = (window.__estopProbe = { pressed: null, shown: null });
+  window.addEventListener("pointerdown", (ev) => {
+    if (ev.target.closest("#estop")) w.pressed = ev.timeStamp;
+  }, { capture: true, once: true });
+  const badge = document.getElementById("mode");
+  const obs = new MutationObserver(() => {
+    if (badge.textContent === "ESTOP" && w.shown === null) {
+      obs.disconnect();
+      requestAnimationFrame(() => { w.shown = performance.now(); });
+    }
+  });
+  obs.observe(badge, { childList: true, characterData: true, subtree: true });
+}"""
+
+
+def measure_estop(page, api: httpx.Client, presses: int) -> tuple[list[float], list[float]]:  # type: ignore[no-untyped-def]
+    """Click the e-stop ``presses`` times (from IDLE each time): the ms from the press to the
+    frame showing ESTOP, and to the console's confirmation (the first ESTOP sample or status)."""
+    shown: list[float] = []
+    confirmed: list[float] = []
+    for _ in range(presses):
+        bring_to_idle(api)
+        page.wait_for_function(
+            "document.getElementById('mode').textContent === 'IDLE' && "
+            "window.countersteer.statusBar.estopPending === null",
+            timeout=15000,
+        )
+        page.evaluate(ESTOP_PROBE_JS)
+        box = page.locator("#estop").bounding_box()
+        assert box is not None
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.mouse.down()
+        page.mouse.up()
+        page.wait_for_function("window.__estopProbe.shown !== null", timeout=15000)
+        probe = page.evaluate("window.__estopProbe")
+        shown.append(probe["shown"] - probe["pressed"])
+        page.wait_for_function(
+            "window.countersteer.statusBar.estopTimes.at(-1)[2] !== null", timeout=15000
+        )
+        t = page.evaluate("window.countersteer.statusBar.estopTimes.at(-1)")
+        confirmed.append(t[2] - t[0])
+    bring_to_idle(api)
+    return shown, confirmed
+
+
+def percentile(values: list[float], q: float) -> float:
+    """Nearest-rank percentile (q in 0..100)."""
+    ordered = sorted(values)
+    k = max(0, min(len(ordered) - 1, math.ceil(q / 100 * len(ordered)) - 1))
+    return ordered[k]

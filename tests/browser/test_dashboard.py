@@ -40,7 +40,8 @@ def test_dashboard_loads_and_plots_update_pause_window_and_cursor_values(
     expect(page.locator("#rate")).to_contain_text("Hz")
     expect(page.locator("#lateness")).to_contain_text("ms")
     expect(page.locator("#estop")).to_contain_text("Esc")
-    assert page.locator(".plot .uplot").count() == 4  # θ_h/δ, motor, rider torque, lateness
+    # θ_h/δ, bike state, motor, rider torque, lateness
+    assert page.locator(".plot .uplot").count() == 5
     expect(page.locator("#params-provenance")).to_contain_text("source:")
     expect(page.locator("#gains-kp")).not_to_have_value("")
     expect(page.locator("#latency")).to_contain_text("ms", timeout=3000)
@@ -72,11 +73,11 @@ def test_dashboard_loads_and_plots_update_pause_window_and_cursor_values(
     spans = page.evaluate(
         f"{JS}.plots.charts.map(c => c.chart.scales.x.max - c.chart.scales.x.min)"
     )
-    assert spans == pytest.approx([10.0] * 4, abs=1e-9)
+    assert spans == pytest.approx([10.0] * 5, abs=1e-9)
     # Values under the cursor: hovering one chart fills every legend (cursor synced).
     page.hover("#plot-steer .u-over", position={"x": 400, "y": 40})
     page.wait_for_timeout(200)
-    for plot in ("plot-steer", "plot-motor", "plot-torque", "plot-timing"):
+    for plot in ("plot-steer", "plot-bike", "plot-motor", "plot-torque", "plot-timing"):
         value = page.locator(f"#{plot} .u-legend .u-series").nth(1).locator(".u-value")
         text = value.inner_text()
         assert text != "—" and float(text) == float(text), f"{plot} legend shows {text!r}"
@@ -214,8 +215,10 @@ def test_viser_view_connects_and_the_estop_key_works_with_focus_in_it(
     status = api.get("/api/status").json()
     frame = page.locator("#viser-frame")
     expect(frame).to_be_visible(timeout=5000)
-    assert frame.get_attribute("src") == status["viser_url"]
-    assert page.locator("#viser-open").get_attribute("href") == status["viser_url"]
+    # on the other loopback name: another site, so viser's WebGL gets a process of its own
+    expected = status["viser_url"].replace("127.0.0.1", "localhost").rstrip("/")
+    assert frame.get_attribute("src") == expected
+    assert page.locator("#viser-open").get_attribute("href") == expected
     inner = page.frame_locator("#viser-frame")
     expect(inner.locator("canvas").first).to_be_visible(timeout=15000)
     deadline = time.monotonic() + 15
@@ -317,6 +320,11 @@ def test_reconnects_after_the_backend_restarts(browser, tmp_path, record: PageRe
         srv.stop()
         expect(pg.locator("#stale")).to_be_visible(timeout=2000)
         expect(pg.locator("#stale")).to_contain_text("disconnected")
+        # disconnected is shown as such: no stale mode on the badge, commands disabled
+        expect(pg.locator("#mode")).to_have_text("DISCONNECTED", timeout=2000)
+        for button in ("#arm", "#disarm", "#reset", "#bike-reset", "#gains-apply", "#speed-apply"):
+            expect(pg.locator(button)).to_be_disabled()
+        expect(pg.locator("#estop")).to_be_enabled()  # it says "not delivered" if it fails
         pg.screenshot(path=str(_shot("backend_down")), full_page=True)
         srv.start()  # same ports
         expect(pg.locator("#stale")).to_be_hidden(timeout=15000)
@@ -325,6 +333,8 @@ def test_reconnects_after_the_backend_restarts(browser, tmp_path, record: PageRe
         # The new loop's seq starts again at 0: the plots were cleared, not mixed.
         assert pg.evaluate(f"{JS}.plots.data.t[0]") < 30.0
         expect(pg.locator("#mode")).not_to_have_text("—")
+        expect(pg.locator("#mode")).not_to_have_text("DISCONNECTED")
+        expect(pg.locator("#gains-apply")).to_be_enabled(timeout=5000)
         assert pg.locator("#viser-frame").get_attribute("src") == viser_before
         pg.screenshot(path=str(_shot("backend_restarted")), full_page=True)
     finally:
