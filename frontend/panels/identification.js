@@ -281,7 +281,7 @@ export class IdentificationPanel {
         const v = verdict(r, kWell, kStd);
         const cell = el("td", { class: v.well ? "well" : "poor", "data-param": k });
         cell.append(`${sig(r[k])} ± ${sig(r[kStd])}`);
-        cell.append(el("span", { class: v.well ? "well-mark" : "poor-mark", text: v.well ? " ✓" : " ⚠ poorly determined" }));
+        cell.append(el("span", { class: v.well ? "well-mark" : "poor-mark", text: v.well ? " ✓ well determined" : " ⚠ poorly determined" }));
         cell.append(el("div", { class: "reason", text: v.reason }));
         tr.append(cell);
       }

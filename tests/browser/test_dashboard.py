@@ -199,8 +199,26 @@ def test_identification_runs_shows_results_and_applies(page: Page, api: httpx.Cl
         expect(page.locator(f"#ident-results tr[data-method='{method}']")).to_contain_text("±")
     expect(page.locator("#ident-val-chirp .uplot")).to_have_count(1)
     expect(page.locator("#ident-val-rect .uplot")).to_have_count(1)
+    # every cell says why it is or is not well determined; the validation NRMSE beside them
+    for cell in page.locator("#ident-results td[data-param]").all():
+        assert cell.locator(".reason").inner_text().strip(), cell.inner_text()
+    expect(page.locator("#ident-results tr[data-method='lsq'] td.nrmse")).to_contain_text("%")
     page.select_option("#ident-method", "lsq")
+    lsq_row = page.locator("#ident-results tr[data-method='lsq']")
+    doubtful = lsq_row.locator("td.poor").count() > 0
+    before = api.get("/api/parameters").json()["provenance"]
     page.click("#ident-apply")
+    if doubtful:  # a set that is not well determined needs a second, explicit click
+        expect(page.locator("#ident-confirm")).to_be_visible(timeout=2000)
+        expect(page.locator("#ident-confirm")).to_contain_text("not well determined")
+        page.screenshot(path=str(_shot("identification_confirm")), full_page=True)
+        page.click("#ident-confirm-cancel")
+        expect(page.locator("#ident-confirm")).to_be_hidden()
+        assert api.get("/api/parameters").json()["provenance"] == before  # nothing applied
+        page.click("#ident-apply")
+        page.click("#ident-confirm-apply")
+    else:
+        expect(page.locator("#ident-confirm")).to_be_hidden()
     expect(page.locator("#params-provenance")).to_contain_text("identification", timeout=3000)
     expect(page.locator("#params-provenance")).to_contain_text("lsq")
     prov = api.get("/api/parameters").json()["provenance"]
