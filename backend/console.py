@@ -8,8 +8,10 @@ import gc
 import logging
 import math
 import sys
+import threading
+import time
 from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,7 @@ from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, ObserverConfig, build_design, observer_poles
 from backend.control.events import EventLog
 from backend.control.identification_manager import IdentificationManager
+from backend.control.operator import LeaseView, OperatorLease
 from backend.control.parameters import ParameterSet, ParameterStore, table1
 from backend.control.recorder import Recorder
 from backend.control.runtime import ControlRuntime
@@ -41,33 +44,23 @@ class ConsoleError(CountersteerError):
     """A refused console operation (``code`` machine-readable, ``status`` the HTTP status)."""
 
 
+@dataclass(frozen=True)
+class AppliedSettings:
+    """What the running design was built from. It travels with the design in the same
+    command and the loop swaps both in one step: reads never see one without the other."""
+
+    gains: pid.PidGains
+    observer: ObserverConfig
+    parameters: ParameterSet
+
+
 def make_rig(settings: Settings, lockstep: bool = False) -> Rig:
-    """The rig named in the settings; stale-frame timeouts follow the loop's watchdog."""
-    from backend.rig.can_rig import CanRigConfig
+    """The rig named in the settings (backend/rig/registry.py). ``lockstep`` is kept for
+    callers of old: the simulated rig is always stepped (by the loop, or by the caller)."""
+    from backend.rig.registry import make_rig as build
 
-    period = 1.0 / settings.loop.rate_hz
-    stale_s = (settings.rig.stale_periods + 0.5) * period
-    if settings.rig.kind == "simulated":
-        from backend.rig.sim_drive import SimDriveConfig
-        from backend.rig.simulated import SimulatedRig
-
-        return SimulatedRig(
-            lockstep=lockstep,
-            drive_config=SimDriveConfig(
-                period_s=period, watchdog_periods=settings.rig.sim_drive_watchdog_periods
-            ),
-            rig_config=CanRigConfig(measurement_timeout_s=stale_s),
-        )
-    from backend.rig.can_rig import CanRig
-
-    return CanRig(
-        CanRigConfig(
-            interface=settings.rig.can_interface,
-            channel=settings.rig.can_channel,
-            bitrate=settings.rig.can_bitrate,
-            measurement_timeout_s=stale_s,
-        )
-    )
+    del lockstep
+    return build(settings)
 
 
 class Console:
@@ -98,31 +91,50 @@ class Console:
         self.sensor_config = load_handlebar_toml()
         self.sharp_params = load_sharp_params()
         self.param_store = ParameterStore(self.data_dir)
-        self.parameters: ParameterSet = self.param_store.load() or table1()
-        self.gains = pid.PidGains(**settings.pid.model_dump())
-        self.observer_config = ObserverConfig(
-            kind=settings.observer.kind,
-            settling_time_s=settings.observer.settling_time_s,
-            overshoot=settings.observer.overshoot,
-            poles=None,
+        applied = AppliedSettings(
+            gains=pid.PidGains(**settings.pid.model_dump()),
+            observer=ObserverConfig(
+                kind=settings.observer.kind,
+                settling_time_s=settings.observer.settling_time_s,
+                overshoot=settings.observer.overshoot,
+                poles=None,
+            ),
+            parameters=self.param_store.load() or table1(),
         )
         design = self._design(
-            self.parameters, self.gains, self.observer_config, settings.bike.speed_m_s
+            applied.parameters, applied.gains, applied.observer, settings.bike.speed_m_s
         )
         self.rig = rig if rig is not None else make_rig(settings, lockstep=lockstep)
+        if lockstep and self.rig.stepper is None:
+            raise ConsoleError(
+                "not_steppable",
+                f"a lockstep console needs a {self.rig.kind} "
+                "rig that can be stepped (capability 'stepping')",
+            )
         self.identification = IdentificationManager(self)
+        # the deadman's clock: wall (monotonic) when threaded, the tick count in lockstep
+        self.operator = OperatorLease(
+            settings.safety.operator_timeout_s,
+            clock_ns=(lambda: self.runtime.lockstep_clock_ns()) if lockstep else time.monotonic_ns,
+        )
         self.events = EventLog(self.data_dir)
         self.runtime = ControlRuntime(
             settings,
             self.rig,
             design,
             on_identification_done=self.identification.on_capture,
+            operator=self.operator,
             events=self.events,
         )
+        self.runtime.applied = applied
+        # One writer of the design at a time (gains, observer, speed, parameters): build, submit,
+        # wait and bookkeep under this lock (web threads only; the loop never takes it).
+        self._settings_lock = threading.RLock()
+        self.command_timeout_s = COMMAND_TIMEOUT_PERIODS * self.dt + 1.0
+        self.lockstep_periods_per_command = COMMAND_TIMEOUT_PERIODS
         self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
-        bike_source = getattr(self.rig, "set_bike_source", None)
-        if bike_source is not None:  # the simulated balancing rider watches the virtual bike
-            bike_source(self.runtime.bike_view)
+        if self.rig.rider is not None:  # the simulated balancing rider watches the virtual bike
+            self.rig.rider.set_bike_source(self.runtime.bike_view)
         self.viewer: Any = None
         self.viser_port: int | None = None
         self._with_viewer = with_viewer
@@ -167,6 +179,21 @@ class Console:
 
     # ------------------------------------------------------------------ helpers
     @property
+    def gains(self) -> pid.PidGains:
+        """The PID gains the loop runs (read from its design: one truth)."""
+        return self.runtime.design.pid
+
+    @property
+    def observer_config(self) -> ObserverConfig:
+        """The observer specification of the design the loop runs."""
+        return self.runtime.applied.observer
+
+    @property
+    def parameters(self) -> ParameterSet:
+        """The handlebar parameter set of the design the loop runs."""
+        return self.runtime.applied.parameters
+
+    @property
     def plant(self) -> HandlebarParams:
         return self.parameters.plant(self.rig_constants)
 
@@ -185,22 +212,33 @@ class Console:
         )
 
     def _run(self, command: cmd.Command) -> Any:
-        """Submit a command, wait for the loop to take it, return its result."""
+        """Submit a command, wait for the loop to take it, return its result.
+
+        A command the loop has not taken within ``command_timeout_s`` is cancelled: the loop
+        skips a cancelled command, so a 503 ``loop_not_responding`` is never applied later."""
         self.runtime.submit(command)
-        if self.lockstep:  # no threads: run the drive and the loop until the command is taken
-            for _ in range(COMMAND_TIMEOUT_PERIODS):
-                self.rig.advance()  # type: ignore[attr-defined]
+        stepper = self.rig.stepper
+        if self.lockstep and stepper is not None:  # no threads: step drive and loop until taken
+            for _ in range(self.lockstep_periods_per_command):
+                stepper.advance()
                 self.runtime.tick()
                 if command.future.done():
                     break
         try:
-            return command.future.result(timeout=COMMAND_TIMEOUT_PERIODS * self.dt + 1.0)
+            try:
+                return command.future.result(timeout=self.command_timeout_s)
+            except FutureTimeout:
+                if command.future.cancel():
+                    raise ConsoleError(
+                        "loop_not_responding",
+                        f"the control loop did not take the command within "
+                        f"{self.command_timeout_s:g} s; it was cancelled and will not be applied",
+                        503,
+                    ) from None
+                # the loop took it at the very instant of the timeout: it runs within the tick
+                return command.future.result(timeout=self.command_timeout_s)
         except cmd.CommandRefusedError as exc:
             raise ConsoleError(exc.code, str(exc)) from None
-        except FutureTimeout:
-            raise ConsoleError(
-                "loop_not_responding", "the control loop did not answer", 503
-            ) from None
 
     def _event(self, event_kind: str, text: str, /, **data: Any) -> None:
         """An event of an operation done from the web/CLI side, at the loop's current time."""
@@ -221,6 +259,18 @@ class Console:
     def disarm(self) -> tuple[str, str]:
         return self._mode_command(cmd.Disarm())
 
+    def heartbeat(self, holder: str = "operator") -> LeaseView:
+        """Renew the operator lease (the deadman of RUN and IDENTIFY)."""
+        try:
+            return self.operator.beat(holder)
+        except ValueError as exc:
+            raise ConsoleError("validation_error", str(exc), 422) from None
+
+    def require_operator(self, what: str) -> None:
+        """Refuse before side effects when no operator is live (the loop checks again)."""
+        if not self.operator.alive():
+            raise ConsoleError("no_operator", self.operator.refusal(what))
+
     def estop(self) -> None:
         self.runtime.request_estop()
 
@@ -240,7 +290,8 @@ class Console:
                 422,
             )
         model = sharp.discretize(self.sharp_params, float(speed_m_s), self.dt)
-        self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
+        with self._settings_lock:
+            self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
         self._event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
         return float(speed_m_s)
 
@@ -265,15 +316,20 @@ class Console:
             )
         return [complex(p) for p in poles]
 
+    def _apply_design(self, design: ControlDesign, **changes: Any) -> None:
+        """Submit a design with what it was built from (``changes`` to AppliedSettings): the
+        loop takes both in one step. Call with the settings lock held."""
+        applied = replace(self.runtime.applied, **changes)
+        self._run(cmd.ApplyDesign(design=design, parameters=applied.parameters, applied=applied))
+
     def set_gains(self, **changes: float) -> pid.PidGains:
-        try:
-            new = replace(self.gains, **changes)
-        except (TypeError, ValueError) as exc:
-            raise ConsoleError("validation_error", str(exc), 422) from None
-        self.check_gains(new)
-        design = replace(self.runtime.design, pid=new)
-        self._run(cmd.ApplyDesign(design=design))
-        self.gains = new
+        with self._settings_lock:
+            try:
+                new = replace(self.gains, **changes)
+            except (TypeError, ValueError) as exc:
+                raise ConsoleError("validation_error", str(exc), 422) from None
+            self.check_gains(new)
+            self._apply_design(replace(self.runtime.design, pid=new), gains=new)
         self._event(
             "gains",
             "gains " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()),
@@ -284,22 +340,18 @@ class Console:
     def set_observer(self, config: ObserverConfig) -> ObserverConfig:
         if config.kind not in ("luenberger", "kalman"):
             raise ConsoleError("validation_error", f"unknown observer kind {config.kind!r}", 422)
-        current = self.runtime.design
-        if replace(config, kind=self.observer_config.kind) == self.observer_config:
-            # only the active kind changes: both observers already run, nothing restarts
-            self._run(cmd.ApplyDesign(design=replace(current, observer_kind=config.kind)))
-            self.observer_config = config
-            self._event("observer", f"observer {config.kind}", **config.as_dict())
-            return config
-        try:
-            design = self._design(
-                self.parameters, self.gains, config, self.runtime.design.bike.speed_m_s
-            )
-        except ValueError as exc:
-            raise ConsoleError("observer_design_failed", str(exc), 422) from None
-        design = replace(design, bike=self.runtime.design.bike)
-        self._run(cmd.ApplyDesign(design=design))
-        self.observer_config = config
+        with self._settings_lock:
+            current = self.runtime.design
+            if replace(config, kind=self.observer_config.kind) == self.observer_config:
+                # only the active kind changes: both observers already run, nothing restarts
+                self._apply_design(replace(current, observer_kind=config.kind), observer=config)
+                self._event("observer", f"observer {config.kind}", **config.as_dict())
+                return config
+            try:
+                design = self._design(self.parameters, self.gains, config, current.bike.speed_m_s)
+            except ValueError as exc:
+                raise ConsoleError("observer_design_failed", str(exc), 422) from None
+            self._apply_design(replace(design, bike=current.bike), observer=config)
         self._event(
             "observer",
             f"observer {config.kind} redesigned (settling {config.settling_time_s:g} s)",
@@ -311,7 +363,7 @@ class Console:
         return observer_poles(self.runtime.design)
 
     def set_rider(self, profile: RiderProfile) -> RiderProfile:
-        if not hasattr(self.rig, "set_rider"):
+        if self.rig.rider is None:
             raise ConsoleError(
                 "not_simulated", "the virtual rider exists only on the simulated rig"
             )
@@ -328,7 +380,8 @@ class Console:
 
     def inject_fault(self, kind: str, frames: list[str], count: int | None, delay: int) -> None:
         """Simulated rig only: break the drive's side of the bus (fault-injection tests)."""
-        if not hasattr(self.rig, "inject"):
+        injector = self.rig.fault_injector
+        if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
         from backend.rig.codec import FrameName
         from backend.rig.sim_drive import FaultInjection
@@ -342,15 +395,17 @@ class Console:
             )
         except ValueError as exc:
             raise ConsoleError("validation_error", str(exc), 422) from None
-        self.rig.inject(injection)
+        injector.inject(injection)
 
     def clear_faults(self) -> None:
-        if not hasattr(self.rig, "clear_injections"):
+        injector = self.rig.fault_injector
+        if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
-        self.rig.clear_injections()
+        injector.clear_injections()
 
     def apply_parameters(self, params: ParameterSet) -> ParameterSet:
-        """Redesign observers for new parameters, keep the gains only if still stable, save."""
+        """Redesign observers for new parameters (refused if the gains would be unstable with
+        them), save, then swap: atomic, a failure changes nothing and says so."""
         try:
             plant = params.plant(self.rig_constants)
         except ValueError as exc:
@@ -363,13 +418,27 @@ class Console:
                 409,
                 closed_loop_poles=[complex(p) for p in poles],
             )
-        design = self._design(
-            params, self.gains, self.observer_config, self.runtime.design.bike.speed_m_s
-        )
-        design = replace(design, bike=self.runtime.design.bike)
-        self._run(cmd.ApplyDesign(design=design, parameters=params))
-        self.param_store.save(params)
-        self.parameters = params
+        with self._settings_lock:
+            current = self.runtime.design
+            design = self._design(params, self.gains, self.observer_config, current.bike.speed_m_s)
+            mark = self.param_store.mark()
+            # saved first, then swapped: a failed save changes nothing, a failed swap is undone
+            try:
+                self.param_store.save(params)
+            except OSError as exc:
+                raise ConsoleError(
+                    "save_failed",
+                    f"parameters not saved ({exc.strerror or exc}); nothing changed",
+                    507,
+                ) from None
+            try:
+                self._apply_design(replace(design, bike=current.bike), parameters=params)
+            except ConsoleError:
+                try:
+                    self.param_store.undo(mark)
+                except OSError:
+                    log.exception("the previous parameter set could not be put back")
+                raise
         self._event(
             "parameters",
             f"parameters J_eq = {params.inertia_kg_m2:.4g}, "

@@ -19,6 +19,7 @@ LOCK = math.radians(34.0)
 @pytest.fixture
 def console(tmp_path):
     c = Console(load_settings(paths={"data_dir": tmp_path}), lockstep=True, with_viewer=False)
+    c.heartbeat("test")  # the operator is present (RUN needs a live lease)
     yield c
     c.stop()
 
@@ -26,6 +27,7 @@ def console(tmp_path):
 def run(c: Console, n: int) -> list:
     out = []
     for _ in range(n):
+        c.heartbeat("test")
         c.rig.advance()
         out.append(c.runtime.tick())
     return out
