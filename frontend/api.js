@@ -18,6 +18,9 @@ export async function request(method, path, body = undefined, { timeoutMs = 5000
   const token = getToken();
   if (token) headers.Authorization = `Bearer ${token}`;
   if (body !== undefined) headers["Content-Type"] = "application/json";
+  // A state change says it is this console's own call (the request guard refuses a browser's
+  // body-less POST without it: a cross-site page cannot set a custom header without asking).
+  if (method !== "GET" && method !== "HEAD") headers["X-Countersteer-Request"] = "1";
   const ctrl = new AbortController();
   const timer = setTimeout(() => ctrl.abort(), timeoutMs);
   try {

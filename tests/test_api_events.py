@@ -9,6 +9,7 @@ from fastapi.testclient import TestClient
 
 from backend.api.app import create_app
 from backend.console import Console
+from backend.control.operator import HeartbeatThread
 from backend.settings import load_settings
 
 
@@ -30,7 +31,11 @@ def client(tmp_path_factory):
         rig={"simulated_stale_after_periods": 30, "sim_drive_watchdog_periods": 30},
     )
     console = Console(settings, with_viewer=False)
-    with TestClient(create_app(console)) as c:
+    console.heartbeat("test")  # an operator holds the lease (RUN needs one)
+    with (
+        TestClient(create_app(console), base_url="http://127.0.0.1") as c,
+        HeartbeatThread(lambda: console.heartbeat("test"), period_s=0.05),
+    ):
         wait_for(lambda: c.get("/api/status").json()["seq"] > 10)
         yield c
 
@@ -67,7 +72,7 @@ def test_events_since_and_the_stream(client):
     assert kinds[:2] == ["arm", "estop"], body
     assert all(e["seq"] > head for e in body["events"])
     assert body["write_errors"] == 0
-    with client.websocket_connect("/api/stream") as ws:
+    with client.websocket_connect("ws://127.0.0.1/api/stream") as ws:
         for _ in range(20):
             msg = ws.receive_json()
             if msg["type"] == "events":

@@ -92,12 +92,14 @@ def test_faults_and_estops_reach_the_servers_log_as_warnings(caplog):
 def console(tmp_path):
     settings = load_settings(paths={"data_dir": tmp_path})
     c = Console(settings, lockstep=True, with_viewer=False)
+    c.heartbeat("test")
     yield c
     c.stop()
 
 
 def run(c: Console, n: int) -> None:
     for _ in range(n):
+        c.heartbeat("test")  # the operator is present (RUN and IDENTIFY need a live lease)
         c.rig.advance()
         c.runtime.tick()
 

@@ -11,12 +11,15 @@ from backend.settings import load_settings
 
 def run(c: Console, n: int) -> None:
     for _ in range(n):
+        c.heartbeat("test")  # the operator is present (RUN and IDENTIFY need a live lease)
         c.rig.advance()
         c.runtime.tick()
 
 
 def console_at(data):
-    return Console(load_settings(paths={"data_dir": data}), lockstep=True, with_viewer=False)
+    c = Console(load_settings(paths={"data_dir": data}), lockstep=True, with_viewer=False)
+    c.heartbeat("test")
+    return c
 
 
 def test_runs_persist_across_a_restart_and_apply_after_it(tmp_path):
