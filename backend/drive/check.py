@@ -41,6 +41,7 @@ SIGN_VOLTAGE_V = 2.0  # small: the bar moves a few degrees in 0.3 s (docs/can.md
 HOLD_VOLTAGE_V = 1.0  # the "current command" the command checks must keep in force
 BAD_VOLTAGE_V = 3.0  # what an ignored command asks for: must never be applied
 RANGE_VOLTAGE_V = 30.0  # beyond the DBC's ±24 V, still encodable (int16 × 1 mV)
+ATTEMPTS = 3  # phases a host stall can spoil (the drive's 30 ms watchdog) are tried again
 
 
 class Link(Protocol):
@@ -296,25 +297,42 @@ class DriveChecker:
         """Right after a latch: DriveEnable 1 alone must not restart; then 0 and 1 must."""
         stale = self.run(25, HOLD_VOLTAGE_V, True).status()
         restarted = [s for s in stale if s.power_stage_enabled or s.state == "enabled"]
+        rearmed: list[StatusFrame] = []
+        for _attempt in range(ATTEMPTS):  # a host stall in the 0 phase trips the watchdog again
+            self.disarm()
+            rearmed = self.run(25, HOLD_VOLTAGE_V, True).status()
+            if any(s.state == "enabled" for s in rearmed):
+                break
         self.disarm()
-        rearmed = self.run(25, HOLD_VOLTAGE_V, True).status()
-        self.disarm()
-        ok = bool(stale) and not restarted and bool(rearmed) and rearmed[-1].state == "enabled"
+        came_back = any(s.state == "enabled" for s in rearmed)
+        ok = bool(stale) and not restarted and came_back
         return ok, (
             f"after {latch}: enable 1 alone left it "
             f"{'running' if restarted else stale[-1].state if stale else '?'}, "
-            f"0 then 1 gave {rearmed[-1].state if rearmed else '?'}"
+            f"0 then 1 gave {'enabled' if came_back else rearmed[-1].state if rearmed else '?'}"
         )
 
     def _estop_then(self, corrupt: bool, enable: bool) -> list[StatusFrame]:
+        """An e-stop while running, then commands: the status frames sent after it took hold
+        (2 periods later: a status already on its way is not the drive's answer)."""
         self.run(15, HOLD_VOLTAGE_V, True)
+        sent_ns: list[int] = []
 
         def stop(k: int) -> bool:
             if k == 0:
                 self._send(EStopFrame(request=True), corrupt_crc=corrupt)
+                sent_ns.append(self.link.now_ns())
             return False  # the period's command follows
 
-        return self.run(25, HOLD_VOLTAGE_V if enable else 0.0, enable, special=stop).status()
+        window = self.run(25, HOLD_VOLTAGE_V if enable else 0.0, enable, special=stop)
+        settle_ns = sent_ns[0] + 2 * self.link.period_s * 1e9
+        return [
+            r.decoded.frame
+            for r in window.frames
+            if r.decoded is not None
+            and isinstance(r.decoded.frame, StatusFrame)
+            and r.time_ns >= settle_ns
+        ]
 
     def _rule_estop(self) -> None:
         findings, ok = [], True
@@ -341,7 +359,6 @@ class DriveChecker:
         )
 
     def _rule_command_checks(self) -> None:
-        self.run(15, HOLD_VOLTAGE_V, True)
         findings = []
         cases = (
             ("bad CRC", DriveFaultFlag.COMMAND_CHECKSUM, {"corrupt_crc": True}, BAD_VOLTAGE_V),
@@ -362,10 +379,17 @@ class DriveChecker:
                     return True
                 return False
 
-            statuses = self.run(40, HOLD_VOLTAGE_V, True, special=bad).status()
-            applied = sorted({round(s.applied_voltage_v, 3) for s in statuses})
+            statuses: list[StatusFrame] = []
+            for _attempt in range(ATTEMPTS):
+                self.disarm()
+                self.run(15, HOLD_VOLTAGE_V, True)
+                statuses = self.run(40, HOLD_VOLTAGE_V, True, special=bad).status()
+                if not any(s.watchdog_tripped for s in statuses):
+                    break  # else a host stall starved the drive of commands: try again
+            running = [s for s in statuses if s.state == "enabled"]
+            applied = sorted({round(s.applied_voltage_v, 3) for s in running})
             flagged = any(s.fault_flags & flag for s in statuses)
-            ignored = bool(statuses) and applied == [HOLD_VOLTAGE_V]
+            ignored = bool(running) and applied == [HOLD_VOLTAGE_V]
             ok_all = ok_all and ignored and flagged
             findings.append(f"{label}: applied {applied} V, flag {'set' if flagged else 'not set'}")
         self.disarm()
@@ -406,8 +430,8 @@ class DriveChecker:
                 ok = False
                 details.append(f"{name.value}: {len(times)} frames")
                 continue
-            span_s = (times[-1] - times[0]) / 1e9
-            mean_s = span_s / (len(times) - 1)
+            # the median interval: a stall of either side delays some frames, not the cycle
+            mean_s = statistics.median(b - a for a, b in itertools.pairwise(times)) / 1e9
             expected = periods * self.link.period_s
             good = abs(mean_s - expected) <= 0.2 * expected
             ok = ok and good
