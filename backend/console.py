@@ -34,6 +34,7 @@ from core.rider import RiderProfile
 
 log = logging.getLogger(__name__)
 COMMAND_TIMEOUT_PERIODS = 50
+CAN_LOG_NAME = "CAN.log"  # candump format beside RUN.csv: can.LogReader, cantools decode
 
 
 class ConsoleError(CountersteerError):
@@ -99,7 +100,13 @@ class Console:
         self.runtime = ControlRuntime(
             settings, self.rig, design, on_identification_done=self.identification.on_capture
         )
-        self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
+        self.recorder = Recorder(
+            self.runtime.ring,
+            self.data_dir,
+            sidecar=self.sidecar,
+            on_start=self._start_can_log,
+            on_stop=self._stop_can_log,
+        )
         self.viewer: Any = None
         self.viser_port: int | None = None
         self._with_viewer = with_viewer
@@ -321,6 +328,27 @@ class Console:
         self.param_store.save(params)
         self.parameters = params
         return params
+
+    def _start_can_log(self, folder: Path) -> dict[str, Any]:
+        """The raw CAN traffic of a recording, beside RUN.csv (rigs that can capture it)."""
+        traffic = self.rig.traffic
+        if traffic is None:
+            return {"can_log": None}
+        try:
+            traffic.start_capture(folder / CAN_LOG_NAME)
+        except (OSError, ValueError) as exc:
+            log.error("recording %s: no CAN log: %s", folder.name, exc)
+            return {"can_log": None, "can_log_error": str(exc)}
+        return {"can_log": CAN_LOG_NAME, "can_log_error": None}
+
+    def _stop_can_log(self, folder: Path) -> dict[str, Any]:
+        traffic = self.rig.traffic
+        if traffic is None:
+            return {}
+        error = traffic.stop_capture(folder / CAN_LOG_NAME)
+        if error is not None:
+            log.error("recording %s: CAN log stopped early: %s", folder.name, error)
+        return {"can_log_error": error} if error else {}
 
     def sidecar(self) -> dict[str, Any]:
         return {

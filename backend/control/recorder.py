@@ -92,6 +92,7 @@ class _Active:
         self.started_at = datetime.now(UTC).isoformat(timespec="milliseconds")
         self.csv_path = folder / "RUN.csv"
         self.sidecar_path = folder / "RUN.json"
+        self.extra: dict[str, Any] = {}  # what the hooks add to the sidecar
         self.fd = os.open(self.csv_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         os.write(self.fd, (",".join(COLUMNS) + "\n").encode())
         self.last_fsync = time.monotonic()
@@ -106,7 +107,13 @@ class Recorder:
         data_dir: Path,
         sidecar: Callable[[], dict[str, Any]],
         poll_s: float = 0.1,
+        on_start: Callable[[Path], dict[str, Any]] | None = None,
+        on_stop: Callable[[Path], dict[str, Any]] | None = None,
     ) -> None:
+        # hooks beside RUN.csv (the raw CAN log): called with the folder, they return what the
+        # sidecar says about it (a failure included)
+        self._on_start = on_start
+        self._on_stop = on_stop
         self._ring = ring
         self.folder = Path(data_dir) / "recordings"
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -133,6 +140,8 @@ class Recorder:
             except FileExistsError:
                 raise RecordingError("exists", f"recording {rec_id} exists") from None
             active = _Active(rec_id, folder, reason, self._ring.head_seq + 1)
+            if self._on_start is not None:
+                active.extra = self._on_start(folder)
             self._write_sidecar(active, final=False)
             self._active = active
             return self._info(active, True)
@@ -148,6 +157,8 @@ class Recorder:
             os.fsync(active.fd)
             os.close(active.fd)
             self._active = None
+            if self._on_stop is not None:
+                active.extra = {**active.extra, **self._on_stop(active.folder)}
             self._write_sidecar(active, final=True)
             return self._info(active, False)
 
@@ -255,6 +266,7 @@ class Recorder:
             "last_seq": a.last_seq,
             "gaps": a.gaps,
             **self._sidecar(),
+            **a.extra,
         }
         tmp = a.sidecar_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(meta, indent=2, default=str))
