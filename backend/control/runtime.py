@@ -20,14 +20,17 @@ from typing import Any
 
 from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, Estimates, estimators_initial, estimators_step
+from backend.control.events import EventLog
 from backend.control.faults import Fault, FaultCode
 from backend.control.identification_runs import IdentificationCapture, IdentificationPlan
+from backend.control.operator import OperatorLease
 from backend.control.ring import SampleRing
 from backend.control.telemetry import Mode, TelemetrySample
 from backend.rig.base import NO_READING, BusState, Rig, RigFaultCode, RigMeasurement, RigReading
 from backend.settings import Settings
 from backend.timing import PeriodicThread, TimingFigures, TimingWindow
 from core import haptic
+from core.rider import BikeView
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +78,8 @@ class ControlRuntime:
         *,
         on_identification_done: Callable[[IdentificationCapture], None] | None = None,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        operator: OperatorLease | None = None,
+        events: EventLog | None = None,
     ) -> None:
         self.settings = settings
         self.rig = rig
@@ -83,8 +88,14 @@ class ControlRuntime:
         if abs(design.dt - self.dt) > 1e-12:
             raise ValueError(f"design dt {design.dt} does not match the loop period {self.dt}")
         self._design = design
+        self.applied: Any = None  # what the console built the running design from (opaque here)
+        self.commands_cancelled = 0  # timed out on the web side: skipped, never applied
         self._clock_ns = clock_ns
         self._on_identification_done = on_identification_done
+        # the deadman of RUN and IDENTIFY (judged every tick, see _check_operator)
+        self.operator = operator or OperatorLease(settings.safety.operator_timeout_s)
+        # appends only (lock-free, no I/O): a writer thread of the EventLog does the files
+        self.events = events if events is not None else EventLog(None)
         self._commands: queue.SimpleQueue[cmd.Command] = queue.SimpleQueue()
         self._estop_requested = threading.Event()
         self.ring: SampleRing[TelemetrySample] = SampleRing(settings.loop.telemetry_ring_size)
@@ -135,6 +146,17 @@ class ControlRuntime:
     @property
     def design(self) -> ControlDesign:
         return self._design
+
+    def lockstep_clock_ns(self) -> int:
+        """The time base of ticks called without deadlines (``seq · dt``): the operator
+        lease's clock in lockstep, so heartbeats and the deadman need no wall clock."""
+        return round(self._seq * self.dt * 1e9)
+
+    def bike_view(self) -> BikeView | None:
+        """The virtual bike (model, speed, state) while it runs (RUN), else None. Any thread:
+        two reference reads of immutable values; the simulated balancing rider watches this."""
+        hs, bike = self._haptic_state, self._design.bike
+        return None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x)
 
     def timing_figures(self) -> TimingFigures:
         return self.timing.figures()
@@ -192,6 +214,7 @@ class ControlRuntime:
             self._estop_requested.clear()
             self._enter_estop(t)
         self._drain_commands(t)
+        self._check_operator(t)
 
         # ---- read the rig
         reading = self._reading = self.rig.read()  # the one drain of the bus this tick
@@ -331,6 +354,23 @@ class ControlRuntime:
             compute_s=self._last_compute_s,
         )
 
+    def _check_operator(self, t: float) -> None:
+        """Deadman: RUN and IDENTIFY stop by the loop's own judgement when the operator's
+        heartbeats stop (IDLE, FAULT and ESTOP need nobody). The motor goes to zero this tick."""
+        if self._mode not in (Mode.RUN, Mode.IDENTIFY) or self.operator.alive():
+            return
+        age = self.operator.age_ns()
+        since = "never" if age is None else f"for {age / 1e9:.3f} s"
+        self._latch(
+            FaultCode.OPERATOR_LOST,
+            f"no operator heartbeat {since} (limit {self.operator.timeout_s:g} s)",
+            t,
+        )
+
+    def _require_operator(self, what: str) -> None:
+        if not self.operator.alive():
+            raise cmd.CommandRefusedError("no_operator", self.operator.refusal(what))
+
     def _check_measurement(self, angle: float, current: float, velocity: float, t: float) -> None:
         sf = self.settings.safety
         if not (math.isfinite(angle) and math.isfinite(current)):
@@ -395,6 +435,9 @@ class ControlRuntime:
         self.fault_history.append(fault)
         self._mode = Mode.FAULT
         self._haptic_state = None
+        self.events.append(
+            "fault", f"{code.value}: {reason}", t, code=code.value, mode_before=fault.mode_before
+        )
 
     def _mark_latch(self) -> None:
         """Remember the data seen at the latch: a reset needs newer data for some faults."""
@@ -425,6 +468,7 @@ class ControlRuntime:
         self._mode = Mode.ESTOP
         self._haptic_state = None
         self.rig.send_estop()
+        self.events.append("estop", f"E-STOP (was {fault.mode_before})", t)
 
     # ----------------------------------------------------------------- identification
     def _identification_tick(self, t: float, angle: float, current: float) -> tuple[float, bool]:
@@ -444,6 +488,11 @@ class ControlRuntime:
 
     def _finish_identification(self) -> None:
         cap = self._capture
+        if cap is not None:
+            self.events.append(
+                "identification_end", f"identification {cap.run_id}: excitation done",
+                self.status.time_s, run_id=cap.run_id, outcome="done",
+            )
         self._plan = None
         self._capture = None
         self._mode = Mode.IDLE
@@ -456,6 +505,10 @@ class ControlRuntime:
         if self._capture is not None:
             self._capture.aborted = why
             cap = self._capture
+            self.events.append(
+                "identification_end", f"identification {cap.run_id} aborted: {why}",
+                self.status.time_s, run_id=cap.run_id, outcome="aborted",
+            )
             self._plan = None
             self._capture = None
             if self._on_identification_done is not None:
@@ -468,6 +521,9 @@ class ControlRuntime:
                 c = self._commands.get_nowait()
             except queue.Empty:
                 return
+            if not c.future.set_running_or_notify_cancel():
+                self.commands_cancelled += 1  # the caller gave up (503): never applied late
+                continue
             try:
                 result = self._apply(c, t)
             except cmd.CommandRefusedError as exc:
@@ -491,6 +547,7 @@ class ControlRuntime:
             m = self._last_measurement
             if m is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
+            self._require_operator("arm")
             status = self._reading.status
             if status is not None and status.in_fault:
                 faults = ", ".join(sorted(status.faults)) or "no fault flags"
@@ -499,31 +556,39 @@ class ControlRuntime:
                 )
             self._haptic_state = haptic.haptic_initial(m.angle_rad, self._design.bike)
             self._mode = Mode.RUN
+            self.events.append("arm", "armed: IDLE → RUN", t)
             return "armed"
         if isinstance(c, cmd.Disarm):
             if mode in (Mode.RUN, Mode.IDENTIFY):
                 self._abort_identification("disarmed")
                 self._mode = Mode.IDLE
                 self._haptic_state = None
+                self.events.append("disarm", f"disarmed: {mode.value} → IDLE", t)
             return "disarmed"
+        if isinstance(c, cmd.ResetBike):
+            if mode in (Mode.FAULT, Mode.ESTOP):
+                self._reset_latch(t)
+                self.events.append("bike_reset", "bike upright", t)
+                return "reset: bike upright, IDLE"
+            if mode is Mode.RUN and self._last_measurement is not None:
+                # upright and straight again; the reference blends from the bar's angle
+                self._haptic_state = haptic.haptic_initial(
+                    self._last_measurement.angle_rad, self._design.bike
+                )
+            self.events.append("bike_reset", "bike upright", t)
+            return "bike upright"
         if isinstance(c, cmd.Reset):
             if mode not in (Mode.FAULT, Mode.ESTOP):
                 return "nothing to reset"
-            assert self._fault is not None
-            for held in (self._fault, self._underlying_fault):
-                if held is not None and self._condition_holds(held):
-                    raise cmd.CommandRefusedError(
-                        "cause_present", f"{held.code} still holds: {held.remedy}"
-                    )
-            self._fault = None
-            self._underlying_fault = None
-            self._mode = Mode.IDLE
+            self._reset_latch(t)
             return "reset"
         if isinstance(c, cmd.SetSpeed):
             self._design = replace(self._design, bike=c.bike_model)
             return "speed set"  # the bike state keeps its meaning across speeds
         if isinstance(c, cmd.ApplyDesign):
             self._swap_design(c.design)
+            if c.applied is not None:
+                self.applied = c.applied  # the same step as the design: one truth for reads
             return "applied"
         if isinstance(c, cmd.SetRider):
             rider = self.rig.rider
@@ -544,10 +609,15 @@ class ControlRuntime:
                 )
             if self._last_measurement is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
+            self._require_operator("identification")
             self._plan = c.plan
             self._capture = IdentificationCapture.for_plan(c.plan)
             self._ident_index = 0
             self._mode = Mode.IDENTIFY
+            self.events.append(
+                "identification_start", f"identification {c.plan.run_id} started", t,
+                run_id=c.plan.run_id,
+            )
             return "started"
         if isinstance(c, cmd.AbortIdentification):
             if self._capture is None or self._capture.run_id != c.run_id:
@@ -556,6 +626,19 @@ class ControlRuntime:
             self._mode = Mode.IDLE
             return "aborted"
         raise TypeError(f"unknown command {c!r}")
+
+    def _reset_latch(self, t: float) -> None:
+        """FAULT/ESTOP → IDLE, refused (nothing changed) while a latched cause still holds."""
+        assert self._fault is not None
+        for held in (self._fault, self._underlying_fault):
+            if held is not None and self._condition_holds(held):
+                raise cmd.CommandRefusedError(
+                    "cause_present", f"{held.code} still holds: {held.remedy}"
+                )
+        self.events.append("reset", f"reset: {self._fault.code.value} cleared → IDLE", t)
+        self._fault = None
+        self._underlying_fault = None
+        self._mode = Mode.IDLE
 
     def _swap_design(self, new: ControlDesign) -> None:
         """Bumpless: estimators restart from the current measurement and torque estimate, the

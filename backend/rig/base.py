@@ -21,8 +21,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from backend.rig.sim_drive import FaultInjection
-    from core.rider import RiderProfile
+    from core.rider import BikeView, RiderProfile
 
 
 class RigFaultCode(enum.StrEnum):
@@ -152,6 +154,10 @@ class RiderControl(abc.ABC):
     @abc.abstractmethod
     def set_rider(self, profile: RiderProfile) -> None:
         """Switch the rider now (``start_s`` counts from now)."""
+
+    @abc.abstractmethod
+    def set_bike_source(self, source: Callable[[], BikeView | None] | None) -> None:
+        """Where a balancing rider sees the virtual bike (the console's loop), or None."""
 
 
 class FaultInjector(abc.ABC):
