@@ -30,6 +30,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from backend.client import CountersteerClient
 from bench.bench_loop import Scenario, Server, stream_client, viser_client
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,7 +80,12 @@ def main() -> int:
             dash.start()
             time.sleep(2.0)
             stall_thread.start()
-            api = httpx.Client(base_url=srv.url, timeout=30)
+            api = httpx.Client(
+                base_url=srv.url, timeout=30, headers={"X-Countersteer-Request": "1"}
+            )
+            operator = CountersteerClient(srv.url)  # IDENTIFY needs a live operator lease
+            lease = operator.lease("bench-sim-load")
+            lease.__enter__()
             for k in range(args.runs):
                 status = api.get("/api/status").json()
                 if status["mode"] != "IDLE":
@@ -110,6 +116,8 @@ def main() -> int:
                 )
                 print(rows[-1], flush=True)
             timing = api.get("/api/status").json()["timing"]
+            lease.__exit__(None, None, None)
+            operator.close()
             api.close()
         finally:
             stop.set()

@@ -168,11 +168,20 @@ def test_serve_on_the_can_rig_closes_the_loop_with_the_drive_process(bus, tmp_pa
         "COUNTERSTEER_BIKE__SPEED_M_S": "8.0",  # inside Sharp's stable range
         "COUNTERSTEER_PATHS__DATA_DIR": str(tmp_path),
         "COUNTERSTEER_LOOP__REALTIME_PRIORITY": "0",
+        "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "60",  # a heartbeat before each arm
     }
     serve = start(["serve", "--no-viewer", "--port", str(port), "--log-level", "warning"], env)
     ctl = None
     try:
-        api = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10)
+        api = httpx.Client(
+            base_url=f"http://127.0.0.1:{port}",
+            timeout=10,
+            headers={"X-Countersteer-Request": "1"},  # a script's call, not a browser's
+        )
+
+        def arm() -> str:
+            api.post("/api/operator/heartbeat", json={"holder": "two-process-test"})
+            return api.post("/api/arm").json()["mode"]
 
         def up() -> bool:
             try:
@@ -194,7 +203,7 @@ def test_serve_on_the_can_rig_closes_the_loop_with_the_drive_process(bus, tmp_pa
 
         # ---- the loop closes: a 5 N m rider step is estimated by the console
         wait_for(reset_to_idle, 10, "IDLE")
-        assert api.post("/api/arm").json()["mode"] == "RUN"
+        assert arm() == "RUN"
         wait_for(lambda: ctl.call("status")["state"] == "enabled", 5, "the drive enabled")
         time.sleep(1.5)  # the arm blend
         ctl.call("rider", profile="step", torque_nm=5.0)
@@ -210,7 +219,7 @@ def test_serve_on_the_can_rig_closes_the_loop_with_the_drive_process(bus, tmp_pa
         # ---- every fault injected from the drive side latches its documented code
         for injection, code in INJECTIONS:
             wait_for(reset_to_idle, 15, f"IDLE before {injection}")
-            assert api.post("/api/arm").json()["mode"] == "RUN", injection
+            assert arm() == "RUN", injection
             wait_for(lambda: ctl.call("status")["state"] == "enabled", 5, "the drive enabled")
             before = fault_counts(api).get(code, 0)
             ctl.call("inject", **injection)

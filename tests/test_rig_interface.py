@@ -111,6 +111,7 @@ def test_one_drain_of_the_bus_per_tick() -> None:
             rig.advance()
             console.runtime.tick()
             ticks += 1
+        console.heartbeat()  # the operator is present (arm needs a live lease)
         console.arm()  # commands are taken inside ticks: still one drain each
         console.reset()
         assert ticks == 30 and drains == console.runtime._seq  # every tick, one drain

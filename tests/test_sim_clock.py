@@ -34,6 +34,7 @@ def test_a_400_ms_host_stall_delays_the_simulated_rig_and_trips_nothing(tmp_path
         paths={"data_dir": tmp_path},
         rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
         bike={"speed_m_s": 8.0},  # inside Sharp's stable range: the rider cannot capsize it
+        safety={"operator_timeout_s": 60.0},  # the deadman is wall-clock: not under test here
     )
     console = Console(settings, with_viewer=False)  # threaded console, its thread not started
     rt = console.runtime
@@ -46,6 +47,7 @@ def test_a_400_ms_host_stall_delays_the_simulated_rig_and_trips_nothing(tmp_path
             stalled = k in (150, 151, 260)  # two stalls in a row, then another
             deadline += PERIOD_NS + (STALL_NS if stalled else 0)
             if k == 100:
+                console.heartbeat()
                 _submit(console, cmd.Arm())
             rt._timed_tick(deadline, STALL_NS if stalled else 0)  # what PeriodicThread calls
         sim_time_s = sim.now_ns() / 1e9
