@@ -264,7 +264,9 @@ class CanRig(Rig, TrafficCapture):
             min(limit, float(signal.maximum if signal.maximum is not None else limit)),
         )
         # log stamps: the rig's clock, moved to the epoch so the files read as dates
-        self._epoch_offset_ns = time.time_ns() - clock_ns()
+        # (a whole number of ms: a stamp of the simulation's 10 ms grid stays exact in every
+        # format, so a replay meets the same timeouts at the same instants)
+        self._epoch_offset_ns = (time.time_ns() - clock_ns()) // 1_000_000 * 1_000_000
         self._traffic_log = (
             TrafficLog(self.config.log_path, max_bytes=self.config.log_max_bytes)
             if self.config.log_path
@@ -474,7 +476,8 @@ def replay_log_detailed(path: Path | str, config: CanRigConfig | None = None) ->
     commands: list[tuple[int, MotorCommandFrame]] = []
     faults: list[RigFault] = []
     for msg in can.LogReader(str(path)):
-        now_ns = round(msg.timestamp * 1e9)
+        # µs: the resolution the writers keep (a float epoch stamp carries ~0.2 µs of noise)
+        now_ns = round(msg.timestamp * 1e6) * 1000
         if receiver is None:
             receiver = ConsoleReceiver(codec, config.limits(), start_ns=now_ns)
         if codec.name_of_message(msg) is FrameName.MOTOR_COMMAND:
