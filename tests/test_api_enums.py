@@ -11,7 +11,7 @@ import pytest
 from backend.api.schemas import SimFaultBody
 from backend.control.faults import FaultCode
 from backend.control.telemetry import Mode
-from backend.rig.base import DriveState
+from backend.rig.base import DriveState, RigFaultCode
 from backend.rig.codec import DRIVE_FRAMES, DRIVE_STATES
 from backend.rig.registry import RIGS
 from backend.rig.sim_drive import FaultKind
@@ -61,3 +61,13 @@ def test_the_status_example_lists_the_same_values() -> None:
         found = re.search(rf'"{key}": "([\w|]+)"', text)
         assert found is not None, key
         assert found.group(1).split("|") == values, key
+
+
+def test_can_md_maps_every_rig_fault_as_the_loop_does() -> None:
+    from backend.control.runtime import _RIG_FAULTS
+
+    text = (API_MD.parent / "can.md").read_text(encoding="utf-8")
+    table = text.split("## Faults: from the bus to the API", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| \w+ \| .* \| `(\w+)` \| `(\w+)` \|$", table, re.M)
+    documented_map = {RigFaultCode(code.lower()): FaultCode(api) for code, api in rows}
+    assert documented_map == _RIG_FAULTS
