@@ -10,6 +10,12 @@ thread (both at 100 Hz, unsynchronised, as with a real drive):
 * ``poll``: the console polls every 0.5 ms: the same round trip without the loop's wait, and the
   one-way delivery drive → console (drive's send → console's receipt; ± the 0.5 ms poll).
 
+* ``two-process``: ``countersteer drive`` in its own process on python-can's socketcand client
+  and the socketcand stand-in of tests/socketcand_server.py (loopback TCP), this process the
+  console: voltage steps (±1.5 V, enabled) every 300 ms; the round trip is "step command sent"
+  → "first measurement whose current answers it (|i| > 0.5 A)", polled every 0.5 ms. No side
+  channel crosses the processes: the answer is read off the physics.
+
 Usage: ``.venv/bin/python bench/bench_can.py [--seconds 10]``; prints a table and writes
 ``bench/results/can.md``. Figures from a shared machine are noisy: read them as magnitudes.
 """
@@ -17,8 +23,11 @@ Usage: ``.venv/bin/python bench/bench_can.py [--seconds 10]``; prints a table an
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import platform
+import socket
+import subprocess
 import sys
 import threading
 import time
@@ -27,10 +36,97 @@ from pathlib import Path
 
 import numpy as np
 
+from backend.rig.can_rig import CanRig, CanRigConfig
 from backend.rig.codec import MeasurementFrame
 from backend.rig.simulated import SimulatedRig
 
+ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results" / "can.md"
+sys.path.insert(0, str(ROOT / "tests"))
+from socketcand_server import SocketcandServer  # noqa: E402  (the test's bus, on purpose)
+
+STEP_V = 1.5
+ANSWER_A = 0.5  # the current one period after a 1.5 V step is ~3 A; noise ~10 mA
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def two_process(seconds: float) -> dict:
+    """The round trip across two processes (see the module docstring)."""
+    with SocketcandServer() as server:
+        options = {"host": "127.0.0.1", "port": server.port, "tcp_tune": True}
+        drive = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "backend",
+                "drive",
+                "--interface",
+                "socketcand",
+                "--channel",
+                "can0",
+                "--control-port",
+                str(_free_port()),
+                *[f"--option={k}={v}" for k, v in options.items()],
+            ],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert drive.stdout is not None
+        drive.stdout.readline()
+        rig = CanRig(
+            CanRigConfig(
+                interface="socketcand",
+                channel="can0",
+                bus_kwargs=options,
+                measurement_timeout_s=None,
+                status_timeout_s=None,
+            )
+        )
+        round_trips: list[float] = []
+        faults: Counter[str] = Counter()
+        try:
+            period_ns = 10_000_000
+            deadline = time.perf_counter_ns()
+            end = deadline + round(seconds * 1e9)
+            k = 0
+            voltage, sign = 0.0, 1.0
+            step_sent_ns: int | None = None
+            last_index = 0
+            while deadline < end:
+                phase = k % 30
+                if phase == 0:
+                    voltage, sign = sign * STEP_V, -sign
+                    step_sent_ns = time.perf_counter_ns()
+                elif phase == 10:
+                    voltage = 0.0
+                rig.write_command(voltage, True)
+                if k % 10 == 0:
+                    rig.send_heartbeat("RUN")
+                deadline += period_ns
+                while (now := time.perf_counter_ns()) < deadline:
+                    m = rig.read_latest()
+                    if m is not None and m.sample_index != last_index:
+                        last_index = m.sample_index
+                        answered = abs(m.current_a) > ANSWER_A and m.current_a * voltage > 0
+                        if step_sent_ns is not None and answered:
+                            round_trips.append((m.rx_time_ns - step_sent_ns) / 1e6)
+                            step_sent_ns = None
+                    time.sleep(min(0.0005, max(0.0, (deadline - now) / 1e9)))
+                k += 1
+            for f in rig.poll_faults():
+                faults[f.code.value] += 1
+        finally:
+            rig.write_command(0.0, False)
+            rig.close()
+            drive.terminate()
+            drive.wait(timeout=20)
+    return {"round_trip_ms": np.array(round_trips), "faults": dict(faults)}
 
 
 def run(seconds: float, poll_s: float | None) -> dict:
@@ -140,6 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="length of the loop run")
     parser.add_argument("--poll-seconds", type=float, default=3.0, help="length of the poll run")
     parser.add_argument(
+        "--two-process-seconds", type=float, default=30.0, help="length of the two-process run"
+    )
+    parser.add_argument(
         "--switch-interval",
         type=float,
         default=0.0005,
@@ -150,11 +249,15 @@ def main(argv: list[str] | None = None) -> int:
     bare = baseline(3.0)
     loop = run(args.seconds, None)
     poll = run(args.poll_seconds, 0.0005)
+    logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)  # split TCP reads
+    across = two_process(args.two_process_seconds)
     load = os.getloadavg()
     lines = [
-        "# CAN rig latency and jitter (threaded simulated rig, virtual bus, 100 Hz)",
+        "# CAN rig latency and jitter (simulated drive: threaded on the virtual bus, and as a "
+        "process over socketcand; 100 Hz)",
         "",
         f"`bench/bench_can.py --seconds {args.seconds:g} --poll-seconds {args.poll_seconds:g}"
+        f" --two-process-seconds {args.two_process_seconds:g}"
         f" --switch-interval {args.switch_interval:g}` — Python {platform.python_version()}, "
         f"{os.cpu_count()} CPUs, "
         f"load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} at the end.",
@@ -171,16 +274,23 @@ def main(argv: list[str] | None = None) -> int:
                 ("round trip, 0.5 ms poll (command → applied → received)", poll["round_trip_ms"]),
                 ("delivery drive → console, 0.5 ms poll", poll["delivery_ms"]),
                 ("drive step jitter, poll run", poll["drive_jitter_ms"]),
+                (
+                    "round trip across two processes (socketcand, loopback TCP): "
+                    "step command → first measurement answering it",
+                    across["round_trip_ms"],
+                ),
             )
         ),
         "",
         f"Drive overruns (whole periods skipped): loop run {loop['drive_overruns']} of "
         f"{loop['drive_steps']} steps, poll run {poll['drive_overruns']} of {poll['drive_steps']}.",
         f"Faults seen by the console: loop run {loop['faults'] or 'none'}, "
-        f"poll run {poll['faults'] or 'none'}.",
+        f"poll run {poll['faults'] or 'none'}, two-process run {across['faults'] or 'none'}.",
         "",
         "The loop round trip is bounded below by the drive's period phase and the loop's read "
-        "phase (0–20 ms by construction); the transport itself is the delivery row.",
+        "phase (0–20 ms by construction); the transport itself is the delivery row. Across "
+        "processes the round trip holds the drive's period phase (0–10 ms) plus the TCP relay "
+        "both ways.",
     ]
     text = "\n".join(lines) + "\n"
     sys.stdout.write(text)
