@@ -138,6 +138,7 @@ class _Active:
         self.ended: dict[str, Any] | None = None
         self.last_voltage_v: float | None = None
         self.last_mode: str | None = None
+        self.extra: dict[str, Any] = {}  # what the hooks add to the sidecar
         self.fd: int | None = os.open(self.csv_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         header = (",".join(COLUMNS) + "\n").encode()
         try:
@@ -161,7 +162,13 @@ class Recorder:
         *,
         write: Writer = os.write,
         fsync: Callable[[int], None] = os.fsync,
+        on_start: Callable[[Path], dict[str, Any]] | None = None,
+        on_stop: Callable[[Path], dict[str, Any]] | None = None,
     ) -> None:
+        # hooks beside RUN.csv (the raw CAN log): called with the folder, they return what the
+        # sidecar says about it (a failure included)
+        self._on_start = on_start
+        self._on_stop = on_stop
         self._ring = ring
         self._write = write  # injectable: tests fail it with ENOSPC and short writes
         self._fsync = fsync
@@ -195,6 +202,8 @@ class Recorder:
                 raise RecordingError("exists", f"recording {rec_id} exists") from None
             try:
                 active = _Active(rec_id, folder, reason, self._ring.head_seq + 1, self._write)
+                if self._on_start is not None:
+                    active.extra = self._on_start(folder)
                 self._write_sidecar(active, final=False)
             except OSError as exc:
                 with contextlib.suppress(OSError):
@@ -236,6 +245,8 @@ class Recorder:
             active.fd = None
             self._active = None
             active.ended = self._ended(active, ended)
+            if self._on_stop is not None:
+                active.extra = {**active.extra, **self._on_stop(active.folder)}
             try:
                 self._write_sidecar(active, final=True)
             except OSError as exc:
@@ -405,6 +416,11 @@ class Recorder:
         if self._active is a:
             self._active = None
             self._failed = a
+        if self._on_stop is not None:  # the raw CAN log beside it ends with the recording
+            try:
+                a.extra = {**a.extra, **self._on_stop(a.folder)}
+            except OSError as hook_exc:
+                a.extra = {**a.extra, "can_log_error": str(hook_exc)}
         try:
             self._write_sidecar(a, final=True)
         except OSError:
@@ -459,6 +475,7 @@ class Recorder:
             "last_seq": a.last_seq,
             "gaps": a.gaps,
             **self._sidecar(),
+            **a.extra,
         }
         tmp = a.sidecar_path.with_suffix(".json.tmp")
         try:
