@@ -128,7 +128,7 @@ def direct_initial_state(d: DirectEstimator, angle_rad: float, current_a: float)
     return DirectState(
         angle=svf_initial_state(angle_rad),
         current=svf_initial_state(current_a),
-        friction_torque=svf_initial_state(0.0),
+        friction_torque=svf_initial_state(fr.friction_output(d.friction, fr.STUCK).tau_sp_nm),
         friction=fr.friction_initial_state(d.friction, angle_rad),
     )
 
@@ -193,10 +193,12 @@ def direct_replay(
     current_f, _, _ = filter_signal(d.svf, cur)
     # filter_signal starts at rest on its first sample; the friction filter starts at rest
     # on 0, and the first direction is always stuck (no motion before the first sample).
-    tau_sp_f, _, _ = filter_signal(d.svf, d.friction.beta_s * direction.astype(float))
+    pos, neg = d.friction.friction_nm
+    tau_sp = np.where(direction > 0, pos, np.where(direction < 0, -neg, 0.5 * (pos - neg)))
+    tau_sp_f, _, _ = filter_signal(d.svf, tau_sp)
     return {
         "rider_torque_nm": _torque(d.plant, ddtheta_f, dtheta_f, tau_sp_f, current_f),
-        "band_nm": np.where(stuck, d.friction.beta_s, 0.0),
+        "band_nm": np.where(stuck, 0.5 * (pos + neg), 0.0),
         "stuck": stuck,
         "angle_rad": theta_f,
         "current_a": current_f,

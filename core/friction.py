@@ -38,6 +38,10 @@ STUCK = 0
 
 # One count of the shipped 40000-count encoder per 3-sample window at 100 Hz [rad/s].
 _DEFAULT_COUNT_SPEED = 2.0 * math.pi / 40000 / (3 * 0.01)
+WINDOW_S = 0.03
+"""The motion window as a time (3 samples at 100 Hz): at any rate the detector then
+decides on the same velocities and the same time span (issue 13: at 1 kHz a 3-sample window
+read a bar moving at 0.09 rad/s as stuck)."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,8 @@ class FrictionParams:
     omega_on_rad_s: float = 2.5 * _DEFAULT_COUNT_SPEED  # 0.0131: from 3 counts per window
     omega_off_rad_s: float = 0.5 * _DEFAULT_COUNT_SPEED  # 0.0026: no count in the window
     window_samples: int = 3
+    coulomb_pos_nm: float | None = None  # dry friction turning positive; None: beta_s
+    coulomb_neg_nm: float | None = None  # turning negative; None: beta_s
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.beta_s) and self.beta_s >= 0.0):
@@ -76,6 +82,17 @@ class FrictionParams:
         n = self.window_samples
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"window_samples must be a positive integer, got {n!r}")
+        for name in ("coulomb_pos_nm", "coulomb_neg_nm"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+
+    @property
+    def friction_nm(self) -> tuple[float, float]:
+        """``(f₊, f₋)``: dry friction turning positive and negative [N m]."""
+        pos = self.beta_s if self.coulomb_pos_nm is None else self.coulomb_pos_nm
+        neg = self.beta_s if self.coulomb_neg_nm is None else self.coulomb_neg_nm
+        return float(pos), float(neg)
 
     @classmethod
     def for_encoder(
@@ -84,20 +101,28 @@ class FrictionParams:
         counts_per_rev: int,
         dt: float,
         *,
-        window_samples: int = 3,
+        window_samples: int | None = None,
         on_counts: float = 2.5,
         off_counts: float = 0.5,
+        coulomb_pos_nm: float | None = None,
+        coulomb_neg_nm: float | None = None,
     ) -> FrictionParams:
         """Thresholds in encoder counts per window: moving from ``on_counts``, stuck below
-        ``off_counts`` (defaults: 3 counts or more, and none)."""
+        ``off_counts`` (defaults: 3 counts or more, and none). The window is
+        :data:`WINDOW_S` long (``window_samples`` overrides), so the velocity thresholds and
+        the time to decide do not depend on the sample rate."""
         if not (counts_per_rev > 0 and math.isfinite(dt) and dt > 0.0):
             raise ValueError("counts_per_rev and dt must be positive")
+        if window_samples is None:
+            window_samples = max(3, round(WINDOW_S / dt))
         per_count = 2.0 * math.pi / counts_per_rev / (window_samples * dt)
         return cls(
             beta_s=beta_s,
             omega_on_rad_s=on_counts * per_count,
             omega_off_rad_s=off_counts * per_count,
             window_samples=window_samples,
+            coulomb_pos_nm=coulomb_pos_nm,
+            coulomb_neg_nm=coulomb_neg_nm,
         )
 
 
@@ -148,12 +173,20 @@ def next_direction(p: FrictionParams, direction: int, omega_rad_s: float) -> int
 
 
 def friction_output(p: FrictionParams, direction: int) -> FrictionOutput:
-    """``τ_sp = β_s · direction`` (eq. 11) and the band it leaves on the rider torque."""
+    """``τ_sp = β_s · direction`` (eq. 11) and the band it leaves on the rider torque.
+
+    With asymmetric friction: ``f₊`` moving positive, ``−f₋`` negative; stuck, the static
+    friction is anywhere in ``[−f₋, f₊]``: its centre ``(f₊ − f₋)/2`` is fed, ±``(f₊ + f₋)/2``
+    is the band.
+    """
     stuck = direction == STUCK
+    pos, neg = p.friction_nm
+    moving_tau = pos if direction > 0 else -neg
+    tau_sp = 0.5 * (pos - neg) if stuck else moving_tau
     return FrictionOutput(
-        tau_sp_nm=p.beta_s * float(direction),
+        tau_sp_nm=tau_sp,
         stuck=stuck,
-        band_nm=p.beta_s if stuck else 0.0,
+        band_nm=0.5 * (pos + neg) if stuck else 0.0,
     )
 
 

@@ -29,7 +29,7 @@ of eq. (20) with ``L_o = Ad M`` (:attr:`TorqueObserver.predictor_gain`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -190,6 +190,18 @@ class TorqueObserver:
     covariance: np.ndarray | None = field(default=None, repr=False)
     process_noise: np.ndarray | None = field(default=None, repr=False)
     measurement_noise: np.ndarray | None = field(default=None, repr=False)
+    delay_s: float = 0.0
+    delay_samples: int = 0
+    voltage_early: np.ndarray = field(default_factory=lambda: np.zeros(4), repr=False)
+    voltage_late: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def voltage_columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(b_early, b_late)``: the voltage input over a measurement interval is
+        ``u_{k−m−2}`` for ``f dt`` then ``u_{k−m−1}`` (``d = m dt + f dt``, see
+        :func:`with_delay`); without delay ``(0, Bd[:, 0])``."""
+        late = self.Bd[:, 0] if self.voltage_late is None else self.voltage_late
+        return self.voltage_early, late
 
     @property
     def predictor_gain(self) -> np.ndarray:
@@ -212,6 +224,7 @@ class ObserverState:
 
     x_hat: np.ndarray
     friction: fr.FrictionState
+    voltages_v: tuple[float, ...] = (0.0, 0.0)  # held voltages, oldest first (delay line)
 
     def __post_init__(self) -> None:
         x = np.array(self.x_hat, dtype=float).reshape(4)
@@ -489,6 +502,33 @@ def design_kalman(
     )
 
 
+def with_delay(obs: TorqueObserver, delay_s: float) -> TorqueObserver:
+    """The observer for angle and current measured ``d`` late (command→measurement delay).
+
+    Delay-aware design, exact: on the measurement's clock the plant is driven by the voltage
+    delayed by ``d`` (and the rider torque too: the estimate is ``τ_h(t − d)``, as late as
+    the data). With ``d = m dt + f dt`` the delayed held voltage changes inside the sample,
+    so its column of ``Bd`` splits into ``Φ((1−f)dt) Γ(f dt)`` for ``u_{k−m−2}`` and
+    ``Γ((1−f)dt)`` for ``u_{k−m−1}`` (exact fractional-delay ZOH). The gain and the error
+    poles are the undelayed design's: the delay only moves the known input.
+    """
+    if not (math.isfinite(delay_s) and 0.0 <= delay_s <= 0.1):
+        raise ValueError(f"delay_s must be in [0, 0.1] s, got {delay_s!r}")
+    dt = obs.dt
+    whole = math.floor(delay_s / dt + 1e-12)
+    frac = delay_s / dt - whole
+    A_o, B_o, _ = augmented_model(obs.plant)
+    if frac < 1e-9:
+        early, late = np.zeros(4), obs.Bd[:, 0].copy()
+    else:
+        _, B1 = zoh(A_o, B_o, frac * dt)
+        A2, B2 = zoh(A_o, B_o, (1.0 - frac) * dt)
+        early, late = (A2 @ B1)[:, 0], B2[:, 0]
+    return replace(
+        obs, delay_s=float(delay_s), delay_samples=whole, voltage_early=early, voltage_late=late
+    )
+
+
 def error_poles(obs: TorqueObserver) -> np.ndarray:
     """Eigenvalues of the error dynamics ``(I − M C) Ad`` (= ``eig(Ad − L_o C)``), sorted."""
     F = (np.eye(4) - obs.gain @ obs.C) @ obs.Ad
@@ -507,6 +547,7 @@ def observer_initial_state(
     return ObserverState(
         x_hat=np.array([angle_rad, current_a, 0.0, torque_nm], dtype=float),
         friction=fr.friction_initial_state(obs.friction, angle_rad),
+        voltages_v=(0.0,) * (obs.delay_samples + 2),
     )
 
 
@@ -540,7 +581,14 @@ def observer_step(
     re-initializes); nothing raises per tick.
     """
     friction, out = fr.friction_step(obs.friction, s.friction, angle_rad, obs.dt)
-    x_bar = obs.Ad @ s.x_hat + obs.Bd @ np.array([voltage_v, out.tau_sp_nm])
+    voltages = (*s.voltages_v[1:], float(voltage_v))  # delay line: u_{k-m-2} ... u_{k-1}
+    early, late = obs.voltage_columns
+    x_bar = (
+        obs.Ad @ s.x_hat
+        + early * voltages[0]
+        + late * voltages[1]
+        + obs.Bd[:, 1] * out.tau_sp_nm  # eq. 18
+    )
     innovation = np.array([angle_rad, current_a]) - obs.C @ x_bar
     x_hat = x_bar + obs.gain @ innovation
     estimate = TorqueEstimate(
@@ -551,7 +599,7 @@ def observer_step(
         current_a=float(x_hat[O_CURRENT]),
         velocity_rad_s=float(x_hat[O_OMEGA]),
     )
-    return ObserverState(x_hat=x_hat, friction=friction), estimate
+    return ObserverState(x_hat=x_hat, friction=friction, voltages_v=voltages), estimate
 
 
 def observer_replay(

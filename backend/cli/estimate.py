@@ -176,6 +176,8 @@ def run(args: argparse.Namespace) -> int:
             sensors=sensors,
             torque_random_walk_nm_per_sqrt_s=q,
             direct_cutoff_hz=cutoff,
+            coulomb_nm=params.values.friction_nm(),
+            delay_s=params.values.delay_s,
         )
     except ValueError as exc:  # an impossible spec at this rate (e.g. cutoff above Nyquist)
         raise UsageError(f"cannot design the estimators at {1 / dt:g} Hz: {exc}") from None

@@ -66,16 +66,28 @@ def build_estimators(
     sensors: HandlebarConfig,
     torque_random_walk_nm_per_sqrt_s: float,
     direct_cutoff_hz: float,
+    coulomb_nm: tuple[float, float] | None = None,
+    delay_s: float = 0.0,
 ) -> EstimatorBank:
     """Luenberger, Kalman and direct estimators exactly as the console runs them (the offline
     ``countersteer estimate`` uses this too, so its columns equal the live ones).
+    ``coulomb_nm``: identified ``(f₊, f₋)`` (default ``β_s`` both); ``delay_s``: the
+    identified command→measurement delay (PARAMS.json), designed into both observers.
     Raises ValueError on an impossible specification."""
     spec = ob.ObserverSpec(settling_time_s=observer.settling_time_s, overshoot=observer.overshoot)
     poles = None if observer.poles is None else np.asarray(observer.poles, dtype=complex)
     # The friction-direction detector works in encoder counts per window: scale it to this
     # encoder and this rate (the defaults assume 40000 counts at 100 Hz).
-    friction = fr.FrictionParams.for_encoder(plant.beta_s, sensors.encoder_counts_per_rev, dt)
+    pos, neg = coulomb_nm if coulomb_nm is not None else (None, None)
+    friction = fr.FrictionParams.for_encoder(
+        plant.beta_s,
+        sensors.encoder_counts_per_rev,
+        dt,
+        coulomb_pos_nm=pos,
+        coulomb_neg_nm=neg,
+    )
     luenberger = ob.design_luenberger(plant, dt, spec=spec, poles=poles, friction=friction)
+    luenberger = ob.with_delay(luenberger, delay_s)
     angle_std, current_std = ob.measurement_noise_std(
         sensors.encoder_counts_per_rev, sensors.current_noise_std_a, sensors.current_resolution_a
     )
@@ -87,6 +99,7 @@ def build_estimators(
         torque_random_walk_nm_per_sqrt_s=torque_random_walk_nm_per_sqrt_s,
         friction=friction,
     )
+    kalman = ob.with_delay(kalman, delay_s)
     direct = dr.design_direct(plant, dt, cutoff_hz=direct_cutoff_hz, friction=friction)
     return EstimatorBank(luenberger=luenberger, kalman=kalman, direct=direct)
 
