@@ -361,6 +361,15 @@ class ParamsEstimate:
     delay_std_s: float | None = None
     not_well_determined_because: Mapping[str, str] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        # one normal form: friction by direction defaults to the mean, missing flags are false
+        if self.coulomb_pos_nm is None:
+            object.__setattr__(self, "coulomb_pos_nm", float(self.coulomb_nm))
+        if self.coulomb_neg_nm is None:
+            object.__setattr__(self, "coulomb_neg_nm", float(self.coulomb_nm))
+        flags = {key: bool(self.well_determined.get(key, False)) for key in FLAG_KEYS}
+        object.__setattr__(self, "well_determined", flags)
+
     def plant_kwargs(self) -> dict[str, float]:
         """Keyword arguments of ``RigConstants.plant(...)``."""
         return {key: getattr(self, key) for key in VALUE_KEYS}
