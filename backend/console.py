@@ -292,11 +292,11 @@ class Console:
         if not hasattr(self.rig, "inject"):
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
         from backend.rig.codec import FrameName
-        from backend.rig.sim_drive import FaultInjection
+        from backend.rig.sim_drive import FaultInjection, FaultKind
 
         try:
             injection = FaultInjection(
-                kind=kind,
+                kind=FaultKind(kind),
                 frames=tuple(FrameName(f) for f in frames),
                 count=count,
                 delay_periods=delay,

@@ -31,7 +31,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -103,7 +103,7 @@ def _read_text(path: Path) -> str:
         raise InputError(path, f"cannot read: {exc}") from None
 
 
-def _rows(path: Path, text: str) -> Iterable[tuple[int, list[str]]]:
+def _rows(path: Path, text: str) -> Iterator[tuple[int, list[str]]]:
     """(line number, cells) of each non-blank CSV row."""
     reader = csv.reader(io.StringIO(text, newline=""))
     try:
@@ -166,7 +166,7 @@ def read_run_csv(path: str | Path, rate_hz: float | None = None) -> RunData:
             header_line,
         )
     index = {name: header.index(name) for name in header}
-    required = {name: [] for name in REQUIRED_COLUMNS}
+    required: dict[str, list[float]] = {name: [] for name in REQUIRED_COLUMNS}
     extra_cells: dict[str, list[str]] = {name: [] for name in header if name not in required}
     lines: list[int] = []
     for line, cells in rows:
@@ -176,8 +176,8 @@ def read_run_csv(path: str | Path, rate_hz: float | None = None) -> RunData:
             )
         for name, values in required.items():
             values.append(_parse_number(path, line, name, cells[index[name]]))
-        for name, values in extra_cells.items():
-            values.append(cells[index[name]])
+        for name, texts in extra_cells.items():
+            texts.append(cells[index[name]])
         lines.append(line)
     if not lines:
         raise InputError(path, "header only: no data rows", header_line)
@@ -440,6 +440,11 @@ def _estimate_from_json(
             )
         return float(value)
 
+    def required_number(key: str, *, positive: bool) -> float:
+        value = number(key, positive=positive, nullable=False)
+        assert value is not None  # number() refuses null when not nullable
+        return value
+
     well = obj["well_determined"]
     if (
         not isinstance(well, dict)
@@ -454,9 +459,9 @@ def _estimate_from_json(
     if not isinstance(obj["fit"], dict):
         raise InputError(path, f"{where}: fit must be a JSON object", _json_line(text, "fit"))
     return ParamsEstimate(
-        inertia_kg_m2=number("inertia_kg_m2", positive=True, nullable=False),
-        viscous_nm_s_per_rad=number("viscous_nm_s_per_rad", positive=False, nullable=False),
-        coulomb_nm=number("coulomb_nm", positive=False, nullable=False),
+        inertia_kg_m2=required_number("inertia_kg_m2", positive=True),
+        viscous_nm_s_per_rad=required_number("viscous_nm_s_per_rad", positive=False),
+        coulomb_nm=required_number("coulomb_nm", positive=False),
         inertia_std_kg_m2=number("inertia_std_kg_m2", positive=False, nullable=True),
         viscous_std_nm_s_per_rad=number("viscous_std_nm_s_per_rad", positive=False, nullable=True),
         coulomb_std_nm=number("coulomb_std_nm", positive=False, nullable=True),

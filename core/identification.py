@@ -134,7 +134,7 @@ class MotorConstants:
         """The motor constants of a plant."""
         return cls(R=plant.R, L=plant.L, k_t=plant.k_t, k_e=plant.k_e, N_1=plant.N_1)
 
-    def plant(self, p: Sequence[float]) -> HandlebarParams:
+    def plant(self, p: ParamVector) -> HandlebarParams:
         """The plant with ``p = [J_eq, β'_eq, β_s]`` (raises if ``β'_eq`` < back-EMF damping)."""
         return HandlebarParams.from_identified(
             J_eq=float(p[0]),
@@ -148,18 +148,27 @@ class MotorConstants:
         )
 
 
+ParamVector = Sequence[float] | np.ndarray  # p = [J_eq, β'_eq, β_s]
+
+
 class SampledRun(Protocol):
     """What a run must provide (``backend.runio.RunData`` does).
 
     ``voltage_v[k]`` held over ``[t_k, t_k + 1/rate_hz)``; ``angle_rad[k]``, ``current_a[k]``
-    measured at ``t_k``. Uniform sampling at ``rate_hz``.
+    measured at ``t_k``. Uniform sampling at ``rate_hz``. Members are read-only (properties), so
+    frozen dataclasses and NamedTuples satisfy it.
     """
 
-    time_s: np.ndarray
-    voltage_v: np.ndarray
-    angle_rad: np.ndarray
-    current_a: np.ndarray
-    rate_hz: float
+    @property
+    def time_s(self) -> np.ndarray: ...
+    @property
+    def voltage_v(self) -> np.ndarray: ...
+    @property
+    def angle_rad(self) -> np.ndarray: ...
+    @property
+    def current_a(self) -> np.ndarray: ...
+    @property
+    def rate_hz(self) -> float: ...
 
 
 def _arrays(run: SampledRun) -> tuple[np.ndarray, np.ndarray, float]:
@@ -908,7 +917,7 @@ def _oe_motor(motor: MotorConstants, include_inductance: bool) -> MotorConstants
 def output_error_fit(
     run: SampledRun,
     motor: MotorConstants,
-    p0: Sequence[float],
+    p0: ParamVector,
     options: OutputErrorOptions = OutputErrorOptions(),
 ) -> MethodResult:
     """Fit ``p`` so that :func:`simulate_model` driven by the recorded voltage reproduces the
@@ -1057,7 +1066,7 @@ class SyntheticRun:
     rate_hz: float
 
 
-def synthetic_run(run: SampledRun, motor: MotorConstants, p: Sequence[float]) -> SyntheticRun:
+def synthetic_run(run: SampledRun, motor: MotorConstants, p: ParamVector) -> SyntheticRun:
     """``run``'s voltage fed to the model ``p``; angle quantized like ``run``'s.
 
     The quantum is :func:`angle_quantum` of the recorded angle (the encoder count), applied

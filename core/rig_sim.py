@@ -168,14 +168,19 @@ class RigSample:
 class SimulatorConstants(Protocol):
     """The sensor and drive constants :func:`rig_sim_params_from_config` reads.
 
-    ``backend.rigfile.HandlebarConfig`` has them; core does not import backend.
+    ``backend.rigfile.HandlebarConfig`` has them; core does not import backend. Read-only.
     """
 
-    encoder_counts_per_rev: int
-    current_noise_std_a: float
-    current_resolution_a: float
-    voltage_limit_v: float
-    current_limit_a: float
+    @property
+    def encoder_counts_per_rev(self) -> int: ...
+    @property
+    def current_noise_std_a(self) -> float: ...
+    @property
+    def current_resolution_a(self) -> float: ...
+    @property
+    def voltage_limit_v(self) -> float: ...
+    @property
+    def current_limit_a(self) -> float: ...
 
 
 def rig_sim_params_from_config(

@@ -151,8 +151,8 @@ class SharpParams:
                 raise ValueError(f"SharpParams.{fld.name} must be a number, got {value!r}")
             if not math.isfinite(value):
                 raise ValueError(f"SharpParams.{fld.name} must be finite, got {value!r}")
-        positive = ("M_f", "M_r", "I_rx", "I_rz", "I_fx", "I_fz", "a", "h", "R_f", "R_r")
-        positive += ("sigma", "g")
+        positive: tuple[str, ...] = ("M_f", "M_r", "I_rx", "I_rz", "I_fx", "I_fz", "a", "h")
+        positive += ("R_f", "R_r", "sigma", "g")
         for name in positive:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"SharpParams.{name} must be positive, got {getattr(self, name)}")

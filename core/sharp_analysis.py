@@ -120,7 +120,10 @@ def _track(p: SharpParams, start_speed: float, start: np.ndarray, end_speed: flo
         h = min(_MAX_STEP_M_S, _REL_STEP * u)
         nxt = end_speed if abs(end_speed - u) <= h else u + math.copysign(h, end_speed - u)
         # Linear extrapolation sharpens the match where two roots pass close by.
-        prediction = lam if prev_lam is None else lam + (lam - prev_lam) * (nxt - u) / (u - prev_u)
+        if prev_lam is None or prev_u is None:
+            prediction = lam
+        else:
+            prediction = lam + (lam - prev_lam) * (nxt - u) / (u - prev_u)
         prev_u, prev_lam = u, lam
         lam = _match(prediction, dynamic_eigenvalues(p, nxt))
         u = nxt
@@ -253,7 +256,7 @@ def _staircase(
     T = Q0 @ Q
     b2 = T.T @ b
     c2 = c @ T
-    scale = max(np.linalg.norm(A), 1.0)
+    scale = max(float(np.linalg.norm(A)), 1.0)
     k = n
     for i in range(1, n):
         if abs(H[i, i - 1]) <= tol * scale:
@@ -298,7 +301,7 @@ def first_markov_parameter(
     x = np.asarray(B, dtype=float).reshape(-1)
     C = np.asarray(C, dtype=float).reshape(-1)
     scale = np.linalg.norm(C) * np.linalg.norm(x)
-    normA = max(np.linalg.norm(A), 1.0)
+    normA = max(float(np.linalg.norm(A)), 1.0)
     for r in range(1, A.shape[0] + 1):
         value = float(C @ x)
         if abs(value) > rtol * scale:

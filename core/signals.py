@@ -165,7 +165,7 @@ class _Spec:
     KIND: ClassVar[str]
 
     def __post_init__(self) -> None:
-        evaluate(self, 0.0)  # the signal functions validate every field
+        evaluate(self, 0.0)  # type: ignore[arg-type]  # subclasses are the SignalSpec union
 
     def as_dict(self) -> dict[str, float | str]:
         """``{"kind": ..., **fields}``; :func:`spec_from_dict` is the inverse."""

@@ -49,10 +49,17 @@ def idle(client):
     st = client.get("/api/status").json()
     if st["mode"] in ("RUN", "IDENTIFY"):
         client.post("/api/disarm")
-    if st["mode"] in ("FAULT", "ESTOP"):
-        client.post("/api/reset")
     client.put("/api/rider", json={"profile": "hands_off"})
-    wait_for(lambda: client.get("/api/status").json()["mode"] == "IDLE")
+
+    def idle_now() -> bool:
+        # A reset is refused until fresh evidence arrives (a new frame after the fault), so it
+        # is asked again until granted rather than once after a guessed delay.
+        st = client.get("/api/status").json()
+        if st["mode"] in ("FAULT", "ESTOP"):
+            st = client.post("/api/reset").json()
+        return st.get("mode") == "IDLE"
+
+    wait_for(idle_now)
 
 
 def test_health_and_status(client):
@@ -222,7 +229,8 @@ def test_recordings(client):
     assert r.status_code == 200
     rec_id = r.json()["recording_id"]
     assert client.post("/api/recordings/start").status_code == 409
-    time.sleep(0.3)
+    seq0 = client.get("/api/status").json()["seq"]  # 30 ticks recorded, however loaded the host
+    wait_for(lambda: client.get("/api/status").json()["seq"] >= seq0 + 30)
     stopped = client.post("/api/recordings/stop").json()
     assert stopped["rows"] > 10 and stopped["gaps"] == 0
     assert client.post("/api/recordings/stop").status_code == 409
@@ -281,5 +289,6 @@ def test_sim_fault_injection_end_to_end(client):
     assert 'countersteer_faults_total{code="SENSOR_NON_FINITE"}' in client.get("/metrics").text
     assert client.post("/api/sim/faults", json={"kind": "nope"}).status_code == 422
     assert client.delete("/api/sim/faults").json() == {"ok": True}
-    time.sleep(0.1)
-    assert client.post("/api/reset").json()["mode"] == "IDLE"
+    # Reset needs fresh evidence after the clear (a new measurement and status frame): until
+    # then it is refused and changes nothing, so ask until it is granted.
+    assert wait_for(lambda: client.post("/api/reset").json().get("mode") == "IDLE")

@@ -36,7 +36,7 @@ def _poles(values: list[complex]) -> list[dict[str, float]]:
 
 
 def _error(status: int, code: str, message: str, **extra: Any) -> JSONResponse:
-    body = {"code": code, "message": message}
+    body: dict[str, Any] = {"code": code, "message": message}
     for k, v in extra.items():
         body[k] = _poles(v) if k.endswith("poles") else v
     return JSONResponse(status_code=status, content=body)

@@ -141,7 +141,7 @@ class SimFaultBody(Body):
         "drive_fault",
     ] = Field(examples=["nan_value"])
     frames: list[Literal["DriveMeasurement", "DriveStatus"]] = Field(
-        default_factory=lambda: ["DriveMeasurement"]
+        default_factory=lambda: ["DriveMeasurement"]  # type: ignore[arg-type]  # a Literal list
     )
     count: int | None = Field(
         None, ge=1, le=100000, description="frames affected; null: until cleared"

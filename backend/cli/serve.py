@@ -112,16 +112,16 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  token (printed once): {generated}")
             sys.stdout.flush()
 
-        async def startup(self, sockets=None) -> None:  # type: ignore[no-untyped-def]
+        async def startup(self, sockets: list[socket.socket] | None = None) -> None:
             await super().startup(sockets)
             self.startup_banner()
 
     config = uvicorn.Config(app, host=s.host, port=s.port, log_level=args.log_level, lifespan="on")
-    server = _Server(config)
+    uvicorn_server = _Server(config)
     # SIGTERM (docker stop, systemd) takes the same clean path as SIGINT: uvicorn shuts down,
     # the lifespan stops the console, then re-raises the signal as KeyboardInterrupt.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     with contextlib.suppress(KeyboardInterrupt):
-        server.run(sockets=[sock])
+        uvicorn_server.run(sockets=[sock])
     print("Countersteer stopped: motor command zero, recording closed.", flush=True)
     return 0

@@ -22,8 +22,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # imported lazily at run time: the CLI starts fast
+    from core.rider import RiderProfile
+    from core.rig_sim import RigSimParams
 
 NAME = "simulate"
 HELP = "simulate a rig run (open-loop voltage, virtual rider) and write it as RUN.csv"
@@ -38,8 +43,8 @@ class Scenario:
 
     help: str
     default_duration_s: float
-    voltage: Callable[[np.ndarray, float], np.ndarray]  # (t, duration) -> V
-    rider: Callable[[float], object]  # torque_nm -> RiderProfile
+    voltage: Callable[[np.ndarray, float], np.ndarray | float]  # (t, duration) -> V
+    rider: Callable[[float], RiderProfile]  # torque_nm -> profile
 
 
 def _scenarios() -> dict[str, Scenario]:
@@ -134,9 +139,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def simulate_run_columns(
-    rig_sim_params: object,
+    rig_sim_params: RigSimParams,
     voltage_v: np.ndarray,
-    rider: object,
+    rider: RiderProfile,
     dt: float,
     seed: int,
 ) -> dict[str, np.ndarray]:

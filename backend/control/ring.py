@@ -14,7 +14,8 @@ from typing import Generic, Protocol, TypeVar
 
 
 class _HasSeq(Protocol):
-    seq: int
+    @property
+    def seq(self) -> int: ...
 
 
 T = TypeVar("T", bound=_HasSeq)

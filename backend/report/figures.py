@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -39,11 +40,16 @@ MODE_COLORS = {
     "tyre lag": "tab:orange",
     "oscillatory": "tab:gray",
 }
-STUCK_SHADE = {"color": "0.85", "linewidth": 0}
+STUCK_SHADE: dict[str, Any] = {"color": "0.85", "linewidth": 0}
 RAD_TO_DEG = 180.0 / np.pi
 
 
-def _figure(rows: int, height_in: float, *, cols: int = 1, sharex: bool | str = True):
+def _whole_and(zoom: np.ndarray) -> tuple[slice | np.ndarray, slice | np.ndarray]:
+    """The selections of a two-column figure: every sample, then the zoom's."""
+    return slice(None), zoom
+
+
+def _figure(rows: int, height_in: float, *, cols: int = 1, sharex: bool | Literal["col"] = True):
     fig = Figure(figsize=(WIDTH_IN, height_in), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, sharex=sharex, squeeze=False)
@@ -76,7 +82,7 @@ def sharp_step_figure(d: st.SharpStep) -> Figure:
     )
     zoom = d.time_s <= 0.6 + 1e-12
     for row, (label, y) in enumerate(series):
-        for col, sel in enumerate((slice(None), zoom)):
+        for col, sel in enumerate(_whole_and(zoom)):
             ax = axes[row, col]
             ax.plot(d.time_s[sel], RAD_TO_DEG * y[sel], color="tab:blue")
             ax.axhline(0.0, color="0.3", linewidth=0.8)
@@ -199,7 +205,7 @@ def _validation_figure(
         v = d.validation[method][run]
         assert v is not None
         label = f"model, {method} (NRMSE angle {v.nrmse_angle:.3f})"
-        style = {"color": COLORS[method], "linewidth": 1.0, "linestyle": "--"}
+        style: dict[str, Any] = {"color": COLORS[method], "linewidth": 1.0, "linestyle": "--"}
         ax_th.plot(t, v.angle_simulated_rad, label=label, **style)
         ax_w.plot(t, v.velocity_simulated_rad_s, label=f"model, {method}", **style)
         ax_z.plot(t[sel], v.velocity_simulated_rad_s[sel], label=f"model, {method}", **style)
@@ -302,7 +308,7 @@ def estimators_figure(d: st.ClosedLoopRun) -> Figure:
     """Paper Fig. 8: the three estimates of the rider torque against the truth."""
     fig, axes = _figure(2, 8.0, cols=2, sharex="col")
     zoom = (d.time_s >= -0.1) & (d.time_s <= 0.6)
-    for col, sel in enumerate((slice(None), zoom)):
+    for col, sel in enumerate(_whole_and(zoom)):
         ax, ax_e = axes[:, col]
         t = d.time_s[sel]
         _shade(ax, t, d.true_stuck[sel], "bar stuck (simulator)")
@@ -423,7 +429,7 @@ def _measured_vs_estimated(
 ) -> Figure:
     fig, axes = _figure(2, 7.5, sharex=False)
     in_zoom = (d.time_s >= zoom[0]) & (d.time_s <= zoom[1])
-    for ax, sel in zip(axes[:, 0], (slice(None), in_zoom), strict=True):
+    for ax, sel in zip(axes[:, 0], _whole_and(in_zoom), strict=True):
         t = d.time_s[sel]
         ax.plot(t, scale * measured[sel], color="black", linewidth=1.8, label="measured")
         ax.plot(t, scale * true[sel], color="0.55", linewidth=1.0, label="true (simulator)")

@@ -39,6 +39,7 @@ from backend.control.blocks import (
     estimators_step,
 )
 from backend.control.identification_analysis import motor_constants
+from backend.control.telemetry import TelemetrySample
 from backend.rigfile import HandlebarConfig, RigConstants
 from backend.runio import RunData
 from backend.settings import Settings
@@ -49,7 +50,7 @@ from core import pid, sharp, signals
 from core import sharp_analysis as sa
 from core.handlebar import HandlebarParams
 from core.rider import RiderProfile
-from core.rig_sim import rig_sim_params_from_config
+from core.rig_sim import RigSample, rig_sim_params_from_config
 
 # The paper's numbers (section 3, section 5).
 PAPER_SPEED_M_S = 20.0
@@ -286,7 +287,7 @@ def identification_study(
     """
     dt = 1.0 / rate_hz
     seed = sensors.seed
-    specs = {
+    specs: dict[str, tuple[signals.SignalSpec, float]] = {
         IDENTIFICATION_RUN: (signals.IDENTIFICATION_CHIRP, signals.IDENTIFICATION_CHIRP.duration_s),
         "validation_chirp": (signals.VALIDATION_CHIRP, signals.VALIDATION_CHIRP.duration_s),
         "validation_rectangle": (signals.VALIDATION_RECTANGLE, RECTANGLE_DURATION_S),
@@ -449,7 +450,7 @@ def closed_loop_step(
         console = Console(bound, lockstep=True, with_viewer=False)
         try:
 
-            def tick() -> tuple[object, object]:
+            def tick() -> tuple[TelemetrySample, RigSample]:
                 console.rig.advance()  # type: ignore[attr-defined]
                 sample = console.runtime.tick()
                 return sample, console.rig.drive.last_sample  # type: ignore[attr-defined]

@@ -168,9 +168,12 @@ class Codec:
     def __init__(self, dbc_path: str | Path | None = None) -> None:
         path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
         try:
-            self.db = cantools.database.load_file(str(path), strict=True)
+            db = cantools.database.load_file(str(path), strict=True)
         except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
             raise ValueError(f"{path}: cannot load DBC: {exc}") from None
+        if not isinstance(db, cantools.database.can.Database):
+            raise ValueError(f"{path}: not a CAN database (a DBC is expected)")
+        self.db = db
         self._messages: dict[FrameName, DbcMessage] = {}
         self._data_ids: dict[FrameName, int] = {}
         self._by_id: dict[int, FrameName] = {}
@@ -302,7 +305,10 @@ class Codec:
             raise FrameFormatError(
                 f"{name.value}: {len(data)} bytes, the DBC says {message.length}"
             )
-        values = message.decode(data, decode_choices=True, scaling=True)
+        decoded = message.decode(data, decode_choices=True, scaling=True)
+        if not isinstance(decoded, dict):  # container frames only; the DBC has none
+            raise FrameFormatError(f"{name.value}: not a plain signal frame")
+        values: dict[str, Any] = decoded
         counter = int(values[_counter_signal(name)])
         crc_ok = data[0] == self.crc(name, data)
         return Decoded(

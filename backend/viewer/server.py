@@ -116,7 +116,7 @@ class BikeViewer:
         self._thread = PeriodicThread(
             "viser-publisher",
             self._rate_hz,
-            lambda _deadline_ns, _lateness_ns: self.publish_once(),
+            self._publish_tick,
             TimingWindow(self._rate_hz, window=600),
             clock_ns=self._clock_ns,
             sleep_s=self._sleep_s,
@@ -268,6 +268,9 @@ class BikeViewer:
             self._label.text = text
 
     # -- publisher ---------------------------------------------------------------------------
+
+    def _publish_tick(self, _deadline_ns: int, _lateness_ns: int) -> None:
+        self.publish_once()
 
     def publish_once(self) -> bool:
         """One wake-up of the publisher: draw the newest sample if it is new; True if drawn.
