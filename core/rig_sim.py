@@ -289,7 +289,7 @@ class RigSample:
 class SimulatorConstants(Protocol):
     """The sensor and drive constants :func:`rig_sim_params_from_config` reads.
 
-    ``backend.rigfile.HandlebarConfig`` has them; core does not import backend.
+    ``backend.rigfile.HandlebarConfig`` has them; core does not import backend. Read-only.
     """
 
     encoder_counts_per_rev: int

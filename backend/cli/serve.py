@@ -158,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
             )
             sys.stdout.flush()
 
-        async def startup(self, sockets=None) -> None:  # type: ignore[no-untyped-def]
+        async def startup(self, sockets: list[socket.socket] | None = None) -> None:
             await super().startup(sockets)
             self.startup_banner()
 

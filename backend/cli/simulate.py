@@ -22,10 +22,14 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from backend.simulation_runs import simulate_run_columns
+
+if TYPE_CHECKING:
+    from core.rider import RiderProfile
 
 NAME = "simulate"
 HELP = "simulate a rig run (open-loop voltage, virtual rider) and write it as RUN.csv"
@@ -47,8 +51,8 @@ class Scenario:
 
     help: str
     default_duration_s: float
-    voltage: Callable[[np.ndarray, float], np.ndarray]  # (t, duration) -> V
-    rider: Callable[[float], object]  # torque_nm -> RiderProfile
+    voltage: Callable[[np.ndarray, float], np.ndarray | float]  # (t, duration) -> V
+    rider: Callable[[float], RiderProfile]  # torque_nm -> profile
 
 
 def _scenarios() -> dict[str, Scenario]:
