@@ -8,8 +8,10 @@ import gc
 import logging
 import math
 import sys
+import threading
+import time
 from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +26,9 @@ from backend.control.blocks import (
     controller_from_settings,
     observer_poles,
 )
+from backend.control.events import EventLog
 from backend.control.identification_manager import IdentificationManager
+from backend.control.operator import LeaseView, OperatorLease
 from backend.control.parameters import ParameterSet, ParameterStore, table1
 from backend.control.recorder import Recorder
 from backend.control.runtime import ControlRuntime
@@ -40,39 +44,30 @@ from core.rider import RiderProfile
 
 log = logging.getLogger(__name__)
 COMMAND_TIMEOUT_PERIODS = 50
+CAN_LOG_NAME = "CAN.log"  # candump format beside RUN.csv: can.LogReader, cantools decode
 
 
 class ConsoleError(CountersteerError):
     """A refused console operation (``code`` machine-readable, ``status`` the HTTP status)."""
 
 
+@dataclass(frozen=True)
+class AppliedSettings:
+    """What the running design was built from. It travels with the design in the same
+    command and the loop swaps both in one step: reads never see one without the other."""
+
+    gains: pid.PidGains
+    observer: ObserverConfig
+    parameters: ParameterSet
+
+
 def make_rig(settings: Settings, lockstep: bool = False) -> Rig:
-    """The rig named in the settings; stale-frame timeouts follow the loop's watchdog."""
-    from backend.rig.can_rig import CanRigConfig
+    """The rig named in the settings (backend/rig/registry.py). ``lockstep`` is kept for
+    callers of old: the simulated rig is always stepped (by the loop, or by the caller)."""
+    from backend.rig.registry import make_rig as build
 
-    period = 1.0 / settings.loop.rate_hz
-    stale_s = (settings.rig.stale_periods + 0.5) * period
-    if settings.rig.kind == "simulated":
-        from backend.rig.sim_drive import SimDriveConfig
-        from backend.rig.simulated import SimulatedRig
-
-        return SimulatedRig(
-            lockstep=lockstep,
-            drive_config=SimDriveConfig(
-                period_s=period, watchdog_periods=settings.rig.sim_drive_watchdog_periods
-            ),
-            rig_config=CanRigConfig(measurement_timeout_s=stale_s),
-        )
-    from backend.rig.can_rig import CanRig
-
-    return CanRig(
-        CanRigConfig(
-            interface=settings.rig.can_interface,
-            channel=settings.rig.can_channel,
-            bitrate=settings.rig.can_bitrate,
-            measurement_timeout_s=stale_s,
-        )
-    )
+    del lockstep
+    return build(settings)
 
 
 class Console:
@@ -103,24 +98,58 @@ class Console:
         self.sensor_config = load_handlebar_toml()
         self.sharp_params = load_sharp_params()
         self.param_store = ParameterStore(self.data_dir)
-        self.parameters: ParameterSet = self.param_store.load() or table1()
-        self.gains = pid.PidGains(**settings.pid.model_dump())
         self.controller_kind, self.transparency_gains = controller_from_settings(settings)
-        self.observer_config = ObserverConfig(
-            kind=settings.observer.kind,
-            settling_time_s=settings.observer.settling_time_s,
-            overshoot=settings.observer.overshoot,
-            poles=None,
+        applied = AppliedSettings(
+            gains=pid.PidGains(**settings.pid.model_dump()),
+            observer=ObserverConfig(
+                kind=settings.observer.kind,
+                settling_time_s=settings.observer.settling_time_s,
+                overshoot=settings.observer.overshoot,
+                poles=None,
+            ),
+            parameters=self.param_store.load() or table1(),
         )
         design = self._design(
-            self.parameters, self.gains, self.observer_config, settings.bike.speed_m_s
+            applied.parameters, applied.gains, applied.observer, settings.bike.speed_m_s
         )
         self.rig = rig if rig is not None else make_rig(settings, lockstep=lockstep)
+        if lockstep and self.rig.stepper is None:
+            raise ConsoleError(
+                "not_steppable",
+                f"a lockstep console needs a {self.rig.kind} "
+                "rig that can be stepped (capability 'stepping')",
+            )
         self.identification = IdentificationManager(self)
-        self.runtime = ControlRuntime(
-            settings, self.rig, design, on_identification_done=self.identification.on_capture
+        # the deadman's clock: wall (monotonic) when threaded, the tick count in lockstep
+        self.operator = OperatorLease(
+            settings.safety.operator_timeout_s,
+            clock_ns=(lambda: self.runtime.lockstep_clock_ns()) if lockstep else time.monotonic_ns,
         )
-        self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
+        self.events = EventLog(self.data_dir)
+        self.runtime = ControlRuntime(
+            settings,
+            self.rig,
+            design,
+            on_identification_done=self.identification.on_capture,
+            operator=self.operator,
+            events=self.events,
+        )
+        self.runtime.applied = applied
+        # One writer of the design at a time (gains, observer, speed, parameters): build, submit,
+        # wait and bookkeep under this lock (web threads only; the loop never takes it).
+        self._settings_lock = threading.RLock()
+        self.command_timeout_s = COMMAND_TIMEOUT_PERIODS * self.dt + 1.0
+        self.lockstep_periods_per_command = COMMAND_TIMEOUT_PERIODS
+        self._stopped = False
+        self.recorder = Recorder(
+            self.runtime.ring,
+            self.data_dir,
+            sidecar=self.sidecar,
+            on_start=self._start_can_log,
+            on_stop=self._stop_can_log,
+        )
+        if self.rig.rider is not None:  # the simulated balancing rider watches the virtual bike
+            self.rig.rider.set_bike_source(self.runtime.bike_view)
         self.viewer: Any = None
         self.viser_port: int | None = None
         self._with_viewer = with_viewer
@@ -147,21 +176,74 @@ class Console:
         gc.collect()
         gc.freeze()
         if not self.lockstep:
+            self.events.start()
             self.runtime.start()
 
-    def stop(self) -> None:
-        """Motor to zero, recording closed, threads stopped. Safe to call twice."""
+    def stop(self, reason: str = "shutdown") -> None:
+        """Motor to zero, recording closed, threads stopped. Safe to call twice.
+
+        Driving (RUN, IDENTIFY) is ended by the e-stop first, and an open recording keeps the
+        tick that carries the zero command as its last row; its sidecar's ``ended`` says
+        ``reason`` (``"sigterm"``, ``"shutdown"``, ...) and that last command."""
+        if self._stopped:
+            return
+        self._stopped = True
         try:
+            self._zero_command_tick()
             self.runtime.stop()
         finally:
-            self.recorder.close()
+            self.recorder.close(ended=reason)
             self.identification.close()
             if self.viewer is not None:
                 self.viewer.stop()
                 self.viewer = None
             self.rig.close()
+            self.events.stop()  # after the loop: its last events reach the file
+
+    def _zero_command_tick(self) -> None:
+        """Make sure a tick commanding zero is in the ring (so in any open recording) before
+        the loop stops: an e-stop if the motor may be driven, then wait for that tick."""
+        rt = self.runtime
+        driving = rt.status.mode.value in ("RUN", "IDENTIFY")
+        if driving:
+            rt.request_estop()
+        if self.lockstep:  # no thread: the console takes the tick itself, if it matters
+            if driving or self.recorder.active is not None:
+                self.rig.advance()  # type: ignore[attr-defined]
+                rt.tick()
+            return
+        if not rt.running:
+            return
+        head = rt.ring.head_seq
+        wait_s = max(0.25, 20 * self.dt)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            latest = rt.ring.latest()
+            if latest is not None and latest.seq > head and latest.motor_voltage_v == 0.0:
+                return
+            time.sleep(self.dt / 4)
+        log.error(
+            "stopping: no tick commanded zero within %.2f s; the drive is zeroed directly, "
+            "so the recording's last row is not that zero",
+            wait_s,
+        )
 
     # ------------------------------------------------------------------ helpers
+    @property
+    def gains(self) -> pid.PidGains:
+        """The PID gains the loop runs (read from its design: one truth)."""
+        return self.runtime.design.pid
+
+    @property
+    def observer_config(self) -> ObserverConfig:
+        """The observer specification of the design the loop runs."""
+        return self.runtime.applied.observer
+
+    @property
+    def parameters(self) -> ParameterSet:
+        """The handlebar parameter set of the design the loop runs."""
+        return self.runtime.applied.parameters
+
     @property
     def plant(self) -> HandlebarParams:
         return self.parameters.plant(self.rig_constants)
@@ -183,22 +265,37 @@ class Console:
         )
 
     def _run(self, command: cmd.Command) -> Any:
-        """Submit a command, wait for the loop to take it, return its result."""
+        """Submit a command, wait for the loop to take it, return its result.
+
+        A command the loop has not taken within ``command_timeout_s`` is cancelled: the loop
+        skips a cancelled command, so a 503 ``loop_not_responding`` is never applied later."""
         self.runtime.submit(command)
-        if self.lockstep:  # no threads: run the drive and the loop until the command is taken
-            for _ in range(COMMAND_TIMEOUT_PERIODS):
-                self.rig.advance()  # type: ignore[attr-defined]
+        stepper = self.rig.stepper
+        if self.lockstep and stepper is not None:  # no threads: step drive and loop until taken
+            for _ in range(self.lockstep_periods_per_command):
+                stepper.advance()
                 self.runtime.tick()
                 if command.future.done():
                     break
         try:
-            return command.future.result(timeout=COMMAND_TIMEOUT_PERIODS * self.dt + 1.0)
+            try:
+                return command.future.result(timeout=self.command_timeout_s)
+            except FutureTimeout:
+                if command.future.cancel():
+                    raise ConsoleError(
+                        "loop_not_responding",
+                        f"the control loop did not take the command within "
+                        f"{self.command_timeout_s:g} s; it was cancelled and will not be applied",
+                        503,
+                    ) from None
+                # the loop took it at the very instant of the timeout: it runs within the tick
+                return command.future.result(timeout=self.command_timeout_s)
         except cmd.CommandRefusedError as exc:
             raise ConsoleError(exc.code, str(exc)) from None
-        except FutureTimeout:
-            raise ConsoleError(
-                "loop_not_responding", "the control loop did not answer", 503
-            ) from None
+
+    def _event(self, event_kind: str, text: str, /, **data: Any) -> None:
+        """An event of an operation done from the web/CLI side, at the loop's current time."""
+        self.events.append(event_kind, text, self.runtime.status.time_s, **data)
 
     def latest(self) -> TelemetrySample | None:
         return self.runtime.ring.latest()
@@ -215,11 +312,27 @@ class Console:
     def disarm(self) -> tuple[str, str]:
         return self._mode_command(cmd.Disarm())
 
+    def heartbeat(self, holder: str = "operator") -> LeaseView:
+        """Renew the operator lease (the deadman of RUN and IDENTIFY)."""
+        try:
+            return self.operator.beat(holder)
+        except ValueError as exc:
+            raise ConsoleError("validation_error", str(exc), 422) from None
+
+    def require_operator(self, what: str) -> None:
+        """Refuse before side effects when no operator is live (the loop checks again)."""
+        if not self.operator.alive():
+            raise ConsoleError("no_operator", self.operator.refusal(what))
+
     def estop(self) -> None:
         self.runtime.request_estop()
 
     def reset(self) -> tuple[str, str]:
         return self._mode_command(cmd.Reset())
+
+    def reset_bike(self) -> tuple[str, str]:
+        """Virtual bike upright; a latched fault whose cause is gone is reset too."""
+        return self._mode_command(cmd.ResetBike())
 
     def set_speed(self, speed_m_s: float) -> float:
         b = self.settings.bike
@@ -230,7 +343,9 @@ class Console:
                 422,
             )
         model = sharp.discretize(self.sharp_params, float(speed_m_s), self.dt)
-        self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
+        with self._settings_lock:
+            self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
+        self._event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
         return float(speed_m_s)
 
     def check_gains(self, gains: pid.PidGains) -> list[complex]:
@@ -254,73 +369,96 @@ class Console:
             )
         return [complex(p) for p in poles]
 
+    def _apply_design(self, design: ControlDesign, **changes: Any) -> None:
+        """Submit a design with what it was built from (``changes`` to AppliedSettings): the
+        loop takes both in one step. Call with the settings lock held."""
+        applied = replace(self.runtime.applied, **changes)
+        self._run(cmd.ApplyDesign(design=design, parameters=applied.parameters, applied=applied))
+
     def set_gains(self, **changes: float) -> pid.PidGains:
-        try:
-            new = replace(self.gains, **changes)
-        except (TypeError, ValueError) as exc:
-            raise ConsoleError("validation_error", str(exc), 422) from None
-        self.check_gains(new)
-        design = replace(self.runtime.design, pid=new)
-        self._run(cmd.ApplyDesign(design=design))
-        self.gains = new
+        with self._settings_lock:
+            try:
+                new = replace(self.gains, **changes)
+            except (TypeError, ValueError) as exc:
+                raise ConsoleError("validation_error", str(exc), 422) from None
+            self.check_gains(new)
+            self._apply_design(replace(self.runtime.design, pid=new), gains=new)
+        self._event(
+            "gains",
+            "gains " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()),
+            **{k: float(v) for k, v in changes.items()},
+        )
         return new
 
     def set_observer(self, config: ObserverConfig) -> ObserverConfig:
         if config.kind not in ("luenberger", "kalman"):
             raise ConsoleError("validation_error", f"unknown observer kind {config.kind!r}", 422)
-        current = self.runtime.design
-        if replace(config, kind=self.observer_config.kind) == self.observer_config:
-            # only the active kind changes: both observers already run, nothing restarts
-            self._run(cmd.ApplyDesign(design=replace(current, observer_kind=config.kind)))
-            self.observer_config = config
-            return config
-        try:
-            design = self._design(
-                self.parameters, self.gains, config, self.runtime.design.bike.speed_m_s
-            )
-        except ValueError as exc:
-            raise ConsoleError("observer_design_failed", str(exc), 422) from None
-        design = replace(design, bike=self.runtime.design.bike)
-        self._run(cmd.ApplyDesign(design=design))
-        self.observer_config = config
+        with self._settings_lock:
+            current = self.runtime.design
+            if replace(config, kind=self.observer_config.kind) == self.observer_config:
+                # only the active kind changes: both observers already run, nothing restarts
+                self._apply_design(replace(current, observer_kind=config.kind), observer=config)
+                self._event("observer", f"observer {config.kind}", **config.as_dict())
+                return config
+            try:
+                design = self._design(self.parameters, self.gains, config, current.bike.speed_m_s)
+            except ValueError as exc:
+                raise ConsoleError("observer_design_failed", str(exc), 422) from None
+            self._apply_design(replace(design, bike=current.bike), observer=config)
+        self._event(
+            "observer",
+            f"observer {config.kind} redesigned (settling {config.settling_time_s:g} s)",
+            **config.as_dict(),
+        )
         return config
 
     def observer_poles(self) -> list[complex]:
         return observer_poles(self.runtime.design)
 
     def set_rider(self, profile: RiderProfile) -> RiderProfile:
-        if not hasattr(self.rig, "set_rider"):
+        if self.rig.rider is None:
             raise ConsoleError(
                 "not_simulated", "the virtual rider exists only on the simulated rig"
             )
         self._run(cmd.SetRider(profile=profile))
+        self._event(
+            "rider",
+            f"rider {profile.kind} {profile.torque_nm:g} N m"
+            + (" + balancing" if profile.balance else ""),
+            profile=profile.kind,
+            torque_nm=profile.torque_nm,
+            balance=profile.balance,
+        )
         return profile
 
     def inject_fault(self, kind: str, frames: list[str], count: int | None, delay: int) -> None:
         """Simulated rig only: break the drive's side of the bus (fault-injection tests)."""
-        if not hasattr(self.rig, "inject"):
+        injector = self.rig.fault_injector
+        if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
         from backend.rig.codec import FrameName
-        from backend.rig.sim_drive import FaultInjection
+        from backend.rig.sim_drive import FaultInjection, FaultKind
 
         try:
             injection = FaultInjection(
-                kind=kind,
+                kind=FaultKind(kind),
                 frames=tuple(FrameName(f) for f in frames),
                 count=count,
                 delay_periods=delay,
             )
         except ValueError as exc:
             raise ConsoleError("validation_error", str(exc), 422) from None
-        self.rig.inject(injection)
+        injector.inject(injection)
 
     def clear_faults(self) -> None:
-        if not hasattr(self.rig, "clear_injections"):
+        injector = self.rig.fault_injector
+        if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
-        self.rig.clear_injections()
+        injector.clear_injections()
 
     def apply_parameters(self, params: ParameterSet) -> ParameterSet:
-        """Redesign observers for new parameters, keep the gains only if still stable, save."""
+        """Redesign observers for new parameters (refused if the gains would be unstable with
+        them), save, then swap: atomic, a failure changes nothing and says so."""
         try:
             plant = params.plant(self.rig_constants)
         except ValueError as exc:
@@ -333,14 +471,55 @@ class Console:
                 409,
                 closed_loop_poles=[complex(p) for p in poles],
             )
-        design = self._design(
-            params, self.gains, self.observer_config, self.runtime.design.bike.speed_m_s
+        with self._settings_lock:
+            current = self.runtime.design
+            design = self._design(params, self.gains, self.observer_config, current.bike.speed_m_s)
+            mark = self.param_store.mark()
+            # saved first, then swapped: a failed save changes nothing, a failed swap is undone
+            try:
+                self.param_store.save(params)
+            except OSError as exc:
+                raise ConsoleError(
+                    "save_failed",
+                    f"parameters not saved ({exc.strerror or exc}); nothing changed",
+                    507,
+                ) from None
+            try:
+                self._apply_design(replace(design, bike=current.bike), parameters=params)
+            except ConsoleError:
+                try:
+                    self.param_store.undo(mark)
+                except OSError:
+                    log.exception("the previous parameter set could not be put back")
+                raise
+        self._event(
+            "parameters",
+            f"parameters J_eq = {params.inertia_kg_m2:.4g}, "
+            f"β'_eq = {params.viscous_nm_s_per_rad:.4g}, β_s = {params.coulomb_nm:.4g}",
+            **params.as_dict(),
         )
-        design = replace(design, bike=self.runtime.design.bike)
-        self._run(cmd.ApplyDesign(design=design, parameters=params))
-        self.param_store.save(params)
-        self.parameters = params
         return params
+
+    def _start_can_log(self, folder: Path) -> dict[str, Any]:
+        """The raw CAN traffic of a recording, beside RUN.csv (rigs that can capture it)."""
+        traffic = self.rig.traffic
+        if traffic is None:
+            return {"can_log": None}
+        try:
+            traffic.start_capture(folder / CAN_LOG_NAME)
+        except (OSError, ValueError) as exc:
+            log.error("recording %s: no CAN log: %s", folder.name, exc)
+            return {"can_log": None, "can_log_error": str(exc)}
+        return {"can_log": CAN_LOG_NAME, "can_log_error": None}
+
+    def _stop_can_log(self, folder: Path) -> dict[str, Any]:
+        traffic = self.rig.traffic
+        if traffic is None:
+            return {}
+        error = traffic.stop_capture(folder / CAN_LOG_NAME)
+        if error is not None:
+            log.error("recording %s: CAN log stopped early: %s", folder.name, error)
+        return {"can_log_error": error} if error else {}
 
     def sidecar(self) -> dict[str, Any]:
         return {

@@ -19,12 +19,15 @@ never silently falls back to a default.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 from backend.inputerror import InputError, line_of_key, read_toml
 from backend.paths import config_dir
 from core.handlebar import HandlebarParams
+from core.rider import BalanceWeights
+from core.rig_sim import ANGLE_SENSORS, RigImperfections
 
 _RIG_SCHEMA: dict[str, dict[str, bool]] = {  # section -> key -> required
     "motor": {
@@ -116,6 +119,57 @@ class HandlebarConfig:
     voltage_limit_v: float
     current_limit_a: float
     seed: int
+    steering_lock_rad: float = math.inf  # [simulator] steering_lock_deg
+    balancing_rider: BalanceWeights = field(default_factory=BalanceWeights)  # [balancing_rider]
+    imperfections: RigImperfections | None = None  # [rig_imperfections]; None: ideal rig
+
+
+# [rig_imperfections] of handlebar.toml: key -> kind ("float", "bool", "sensor"). Every key is
+# optional (absent = the ideal rig's value); coulomb_pos_nm / coulomb_neg_nm absent = β_s.
+IMPERFECTION_KEYS: dict[str, str] = {
+    "measurement_latency_s": "float",
+    "coulomb_pos_nm": "float",
+    "coulomb_neg_nm": "float",
+    "torque_offset_nm": "float",
+    "current_offset_a": "float",
+    "current_gain": "float",
+    "angle_sensor": "sensor",
+    "angle_noise_std_rad": "float",
+    "angle_float32": "bool",
+    "encoder_phase": "float",
+}
+
+
+def imperfections_from_mapping(
+    values: dict[str, object], path: Path, text: str = "", section: str = "rig_imperfections"
+) -> RigImperfections:
+    """:class:`RigImperfections` from ``key = value`` pairs; any bad key or value is an
+    :class:`InputError` naming the key (and its line when ``text`` is the file's)."""
+    kwargs: dict[str, object] = {}
+    for key, value in values.items():
+        line = line_of_key(text, key, section) if text else None
+        kind = IMPERFECTION_KEYS.get(key)
+        if kind is None:
+            raise InputError(
+                path,
+                f"unknown key '{key}' in [{section}] (known: {', '.join(IMPERFECTION_KEYS)})",
+                line,
+            )
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise InputError(path, f"[{section}] {key} must be true or false", line)
+        elif kind == "sensor":
+            if value not in ANGLE_SENSORS:
+                raise InputError(
+                    path, f"[{section}] {key} must be one of {', '.join(ANGLE_SENSORS)}", line
+                )
+        elif isinstance(value, bool) or not isinstance(value, int | float):
+            raise InputError(path, f"[{section}] {key} must be a number, got {value!r}", line)
+        kwargs[key] = float(value) if kind == "float" else value
+    try:
+        return RigImperfections(**kwargs)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise InputError(path, f"[{section}] {exc}") from None
 
 
 def load_handlebar_toml(path: str | Path | None = None) -> HandlebarConfig:
@@ -146,9 +200,27 @@ def load_handlebar_toml(path: str | Path | None = None) -> HandlebarConfig:
                 path, text, "simulator", "current_limit_a", sim["current_limit_a"]
             ),
             seed=int(sim["seed"]),
+            steering_lock_rad=math.radians(
+                _positive(path, text, "simulator", "steering_lock_deg", sim["steering_lock_deg"])
+            ),
+            balancing_rider=_balance_weights(path, text, data.get("balancing_rider", {})),
+            imperfections=imperfections_from_mapping(
+                dict(data.get("rig_imperfections", {})), path, text
+            ),
         )
     except KeyError as exc:
         raise InputError(path, f"missing key {exc.args[0]!r}") from None
+
+
+def _balance_weights(path: Path, text: str, table: dict[str, Any]) -> BalanceWeights:
+    """``[balancing_rider]``: every key optional (BalanceWeights' documented defaults)."""
+    known = {f.name for f in fields(BalanceWeights)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise InputError(path, f"[balancing_rider]: unknown key {unknown[0]!r}")
+    return BalanceWeights(
+        **{k: _positive(path, text, "balancing_rider", k, v) for k, v in table.items()}
+    )
 
 
 def default_rig_constants() -> RigConstants:

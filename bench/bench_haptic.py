@@ -31,9 +31,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend.report import haptic as H  # noqa: E402
-from backend.settings import load_settings  # noqa: E402
-from core import haptic_analysis as ha  # noqa: E402
+from backend.report import haptic as hs
+from backend.settings import load_settings
+from core import haptic_analysis as ha
 
 RESULTS = Path(__file__).resolve().parent / "results" / "haptic.md"
 SPEEDS = (20.0, 8.0)
@@ -70,8 +70,8 @@ def main() -> int:
         "| meets | τ̂ settling (5 %) | τ̂ overshoot |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for kind, speed, truth in itertools.product(H.KINDS, SPEEDS, (False, True)):
-        r = H.step_case(settings, kind, speed, bike_from_true_torque=truth)
+    for kind, speed, truth in itertools.product(hs.KINDS, SPEEDS, (False, True)):
+        r = hs.step_case(settings, kind, speed, bike_from_true_torque=truth)
         ok = r.rms_share <= 0.05 and r.peak_rad <= 0.005
         lines.append(
             f"| {kind} | {speed:g} m/s | {'true τ' if truth else 'τ̂'} | {r.window_s:.2f} s | "
@@ -83,18 +83,18 @@ def main() -> int:
         "## Frequency response θ_h/δ (rider-torque sines, 5 N m, nonlinear rig)",
         "",
         "| controller | speed | "
-        + " | ".join(f"{f:g} Hz" for f in H.SINE_FREQUENCIES_HZ)
+        + " | ".join(f"{f:g} Hz" for f in hs.SINE_FREQUENCIES_HZ)
         + " | bandwidth (linear loop) | chirp max dev. to 3 Hz |",
-        "|---|---|" + "---|" * len(H.SINE_FREQUENCIES_HZ) + "---|---|",
+        "|---|---|" + "---|" * len(hs.SINE_FREQUENCIES_HZ) + "---|---|",
     ]
     grid_f = np.linspace(0.05, 10.0, 400)
-    for kind, speed in itertools.product(H.KINDS, SPEEDS):
+    for kind, speed in itertools.product(hs.KINDS, SPEEDS):
         cells = []
-        for f in H.SINE_FREQUENCIES_HZ:
-            z = H.sine_case(settings, kind, speed, f)
+        for f in hs.SINE_FREQUENCIES_HZ:
+            z = hs.sine_case(settings, kind, speed, f)
             cells.append(f"{20 * math.log10(abs(z)):+.2f} dB {math.degrees(np.angle(z)):+.1f}°")
-        bw = H.bandwidth_hz(grid_f, H.bode(settings, kind, speed, grid_f))
-        fc, hc = H.chirp_response(settings, kind, speed)
+        bw = hs.bandwidth_hz(grid_f, hs.bode(settings, kind, speed, grid_f))
+        fc, hc = hs.chirp_response(settings, kind, speed)
         m = fc <= 3.0
         dev_db = float(np.max(np.abs(20 * np.log10(np.abs(hc[m])))))
         dev_deg = float(np.max(np.abs(np.degrees(np.angle(hc[m])))))
@@ -116,15 +116,15 @@ def main() -> int:
     cases: list[tuple[str, dict]] = []
     for fj, fb, fs in itertools.product((0.7, 1.3), (0.7, 1.3), (0.7, 1.3)):
         cases.append(
-            (f"J×{fj:g} β'×{fb:g} β_s×{fs:g}", {"rig": H.perturbed_rig(fj, fb, fs)})
+            (f"J×{fj:g} β'×{fb:g} β_s×{fs:g}", {"rig": hs.perturbed_rig(fj, fb, fs)})
         )
     cases.append(("extra delay 1 sample", {"delay_samples": 1}))
     for k, c, jh in ((500.0, 0.0, 0.0), (500.0, 10.0, 0.05), (100.0, 5.0, 0.025),
                      (0.0, 10.0, 0.05), (0.0, 0.0, 0.05)):
         cases.append((f"hands k={k:g} c={c:g} J={jh:g}", {"hands": ha.Hands(k, c, jh)}))
-    for kind in H.KINDS:
+    for kind in hs.KINDS:
         for name, kw in cases:
-            r = H.step_case(settings, kind, 20.0, **kw)
+            r = hs.step_case(settings, kind, 20.0, **kw)
             ok = r.stable and r.rms_share <= 0.10 and r.peak_rad <= 0.010
             lines.append(
                 f"| {kind} | {name} | {verdict(r.stable)} | {pct(r.rms_share)} | "
@@ -142,8 +142,8 @@ def main() -> int:
         "| controller | extra delay | points | unstable | worst radius | worst case |",
         "|---|---|---|---|---|---|",
     ]
-    for kind in H.KINDS:
-        grid = H.robustness_grid(settings, kind, SPEEDS)
+    for kind in hs.KINDS:
+        grid = hs.robustness_grid(settings, kind, SPEEDS)
         for d in (0, 1):
             pts = [p for p in grid if p.delay_samples == d]
             bad = [p for p in pts if not p.stability.stable]
@@ -162,8 +162,8 @@ def main() -> int:
         "| controller | speed | θ_h peak-to-peak [mrad] | (θ_h − δ) p-p [mrad] | < 1 mrad |",
         "|---|---|---|---|---|",
     ]
-    for kind, speed in itertools.product(H.KINDS, SPEEDS):
-        theta_pp, err_pp = H.rest_case(settings, kind, speed)
+    for kind, speed in itertools.product(hs.KINDS, SPEEDS):
+        theta_pp, err_pp = hs.rest_case(settings, kind, speed)
         lines.append(
             f"| {kind} | {speed:g} m/s | {mrad(theta_pp)} | {mrad(err_pp)} | "
             f"{verdict(theta_pp < 0.001)} |"

@@ -10,6 +10,7 @@ from fastapi.testclient import TestClient
 
 from backend.api import create_app
 from backend.console import Console
+from backend.control.operator import HeartbeatThread
 from backend.settings import load_settings
 
 TOKEN = "s3cret-token"
@@ -34,13 +35,24 @@ def client(tmp_path_factory):
         paths={"data_dir": data},
         server={"token": TOKEN},
         rig={"simulated_stale_after_periods": 30, "sim_drive_watchdog_periods": 30},
+        # and the operator deadman to 2 s (it is tested tick by tick in test_operator_deadman)
+        safety={"operator_timeout_s": 2.0},
     )
     console = Console(settings, with_viewer=False)
     app = create_app(console)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         c.headers["Authorization"] = f"Bearer {TOKEN}"
         wait_for(lambda: c.get("/api/status").json()["seq"] > 10)
         yield c
+
+
+@pytest.fixture
+def operator(client):
+    """An operator holds the lease (RUN and IDENTIFY need one) for the test's duration."""
+    console = client.app.state.console
+    console.heartbeat("test")
+    with HeartbeatThread(lambda: console.heartbeat("test"), period_s=0.05):
+        yield
 
 
 @pytest.fixture(autouse=True)
@@ -49,10 +61,17 @@ def idle(client):
     st = client.get("/api/status").json()
     if st["mode"] in ("RUN", "IDENTIFY"):
         client.post("/api/disarm")
-    if st["mode"] in ("FAULT", "ESTOP"):
-        client.post("/api/reset")
     client.put("/api/rider", json={"profile": "hands_off"})
-    wait_for(lambda: client.get("/api/status").json()["mode"] == "IDLE")
+
+    def idle_now() -> bool:
+        # A reset is refused until fresh evidence arrives (a new frame after the fault), so it
+        # is asked again until granted rather than once after a guessed delay.
+        st = client.get("/api/status").json()
+        if st["mode"] in ("FAULT", "ESTOP"):
+            st = client.post("/api/reset").json()
+        return st.get("mode") == "IDLE"
+
+    wait_for(idle_now)
 
 
 def test_health_and_status(client):
@@ -92,7 +111,7 @@ def test_telemetry_since_and_gap(client):
 
 
 def test_stream_sequence_continuity(client):
-    with client.websocket_connect("/api/stream?decimation=1") as ws:
+    with client.websocket_connect("ws://127.0.0.1/api/stream?decimation=1") as ws:
         got: list[int] = []
         while len(got) < 60:
             msg = ws.receive_json()
@@ -103,7 +122,7 @@ def test_stream_sequence_continuity(client):
 
 
 def test_stream_decimation(client):
-    with client.websocket_connect("/api/stream?decimation=5") as ws:
+    with client.websocket_connect("ws://127.0.0.1/api/stream?decimation=5") as ws:
         seqs: list[int] = []
         while len(seqs) < 10:
             msg = ws.receive_json()
@@ -126,7 +145,7 @@ def test_token_required_for_state_changes_but_not_estop(client):
     assert client.post("/api/reset").json()["mode"] == "IDLE"
 
 
-def test_arm_disarm_and_409(client):
+def test_arm_disarm_and_409(client, operator):
     r = client.post("/api/arm")
     assert r.status_code == 200 and r.json()["mode"] == "RUN"
     r = client.post("/api/identification")
@@ -222,7 +241,8 @@ def test_recordings(client):
     assert r.status_code == 200
     rec_id = r.json()["recording_id"]
     assert client.post("/api/recordings/start").status_code == 409
-    time.sleep(0.3)
+    seq0 = client.get("/api/status").json()["seq"]  # 30 ticks recorded, however loaded the host
+    wait_for(lambda: client.get("/api/status").json()["seq"] >= seq0 + 30)
     stopped = client.post("/api/recordings/stop").json()
     assert stopped["rows"] > 10 and stopped["gaps"] == 0
     assert client.post("/api/recordings/stop").status_code == 409
@@ -237,7 +257,7 @@ def test_recordings(client):
     assert client.get("/api/recordings/nope/run.csv").status_code == 404
 
 
-def test_identification_conflicts_and_abort(client):
+def test_identification_conflicts_and_abort(client, operator):
     r = client.post("/api/identification", json={"duration_s": 30})
     assert r.status_code == 202
     run_id = r.json()["run_id"]
@@ -267,7 +287,7 @@ def test_openapi_documents_units_and_examples(client):
     assert speed["examples"] == [20.0]
 
 
-def test_sim_fault_injection_end_to_end(client):
+def test_sim_fault_injection_end_to_end(client, operator):
     """Injected NaN → FAULT with zero command, shown in status and metrics, reset only after
     the cause is gone."""
     client.post("/api/arm")
@@ -281,5 +301,6 @@ def test_sim_fault_injection_end_to_end(client):
     assert 'countersteer_faults_total{code="SENSOR_NON_FINITE"}' in client.get("/metrics").text
     assert client.post("/api/sim/faults", json={"kind": "nope"}).status_code == 422
     assert client.delete("/api/sim/faults").json() == {"ok": True}
-    time.sleep(0.1)
-    assert client.post("/api/reset").json()["mode"] == "IDLE"
+    # Reset needs fresh evidence after the clear (a new measurement and status frame): until
+    # then it is refused and changes nothing, so ask until it is granted.
+    assert wait_for(lambda: client.post("/api/reset").json().get("mode") == "IDLE")

@@ -15,16 +15,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from backend.control.blocks import build_estimators, controller_from_settings
-from backend.control.blocks import ObserverConfig
+from backend.control.blocks import ObserverConfig, build_estimators, controller_from_settings
 from backend.rig.sim_drive import default_sim_params
 from backend.rigfile import load_handlebar_toml
 from backend.settings import Settings
 from backend.sharp_config import load_sharp_params
 from core import controllers as ctl
-from core import haptic
+from core import haptic, pid, sharp
 from core import haptic_analysis as ha
-from core import pid, sharp
 from core.handlebar import HandlebarParams
 from core.haptic_sim import LoopBlocks, LoopTrace, simulate_loop
 from core.observer import response_metrics
