@@ -24,6 +24,8 @@ from backend.control.blocks import (
     ObserverConfig,
     build_design,
     controller_from_settings,
+    design_bank_like,
+    loop_stability,
     observer_poles,
 )
 from backend.control.events import EventLog
@@ -40,6 +42,7 @@ from backend.settings import Settings
 from backend.sharp_config import load_sharp_params
 from core import pid, sharp
 from core.handlebar import HandlebarParams
+from core.haptic_analysis import LoopStability
 from core.rider import RiderProfile
 
 log = logging.getLogger(__name__)
@@ -99,6 +102,7 @@ class Console:
         self.sharp_params = load_sharp_params()
         self.param_store = ParameterStore(self.data_dir)
         self.controller_kind, self.transparency_gains = controller_from_settings(settings)
+        self._loop_verdict: tuple[ControlDesign, LoopStability] | None = None
         applied = AppliedSettings(
             gains=pid.PidGains(**settings.pid.model_dump()),
             observer=ObserverConfig(
@@ -369,6 +373,57 @@ class Console:
             )
         return [complex(p) for p in poles]
 
+    def loop_verdict(self) -> LoopStability:
+        """The running design's whole-loop verdict (computed once per design, web side)."""
+        design = self.runtime.design
+        cached = self._loop_verdict
+        if cached is None or cached[0] is not design:
+            cached = (design, loop_stability(design))
+            self._loop_verdict = cached
+        return cached[1]
+
+    def check_loop(self, design: ControlDesign) -> list[complex]:
+        """Refuse (422 ``unstable_loop``, with the poles) a design whose whole loop —
+        controller and feed-forward, torque estimator, bike, the hands of the grid — would
+        be unstable."""
+        try:
+            verdict = loop_stability(design)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise ConsoleError(
+                "unstable_loop",
+                f"refused: the loop cannot be analysed ({exc})",
+                422,
+                closed_loop_poles=[],
+            ) from None
+        if not verdict.stable:
+            raise ConsoleError(
+                "unstable_loop",
+                f"refused: the haptic loop ({design.controller_kind} controller, "
+                f"{design.observer_kind} estimator, bike at {design.bike.speed_m_s:g} m/s) "
+                f"would be unstable (largest |z| = {verdict.rig_radius:.4f} ≥ 1 beyond the "
+                "bike's own modes); nothing changed",
+                422,
+                closed_loop_poles=list(verdict.poles),
+            )
+        return list(verdict.poles)
+
+    def set_controller(self, kind: str | None = None, **gains: Any) -> ControlDesign:
+        """Switch the active controller and/or retune the transparency controller; an
+        unstable loop is refused with its poles and nothing changes."""
+        with self._settings_lock:
+            kind = kind or self.controller_kind
+            try:
+                new_gains = replace(self.transparency_gains, **gains)
+                bank = design_bank_like(self.runtime.design, kind, new_gains)
+            except (TypeError, ValueError, LookupError) as exc:
+                raise ConsoleError("validation_error", str(exc), 422) from None
+            design = replace(self.runtime.design, controllers=bank)
+            self.check_loop(design)
+            self._apply_design(design)
+            self.controller_kind, self.transparency_gains = kind, new_gains
+        self._event("controller", f"controller {kind}", kind=kind, **new_gains.as_dict())
+        return design
+
     def _apply_design(self, design: ControlDesign, **changes: Any) -> None:
         """Submit a design with what it was built from (``changes`` to AppliedSettings): the
         loop takes both in one step. Call with the settings lock held."""
@@ -382,7 +437,10 @@ class Console:
             except (TypeError, ValueError) as exc:
                 raise ConsoleError("validation_error", str(exc), 422) from None
             self.check_gains(new)
-            self._apply_design(replace(self.runtime.design, pid=new), gains=new)
+            design = replace(self.runtime.design, pid=new)
+            if design.controller_kind == "paper":  # the PID drives: the whole loop must hold
+                self.check_loop(design)
+            self._apply_design(design, gains=new)
         self._event(
             "gains",
             "gains " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()),
@@ -404,7 +462,9 @@ class Console:
                 design = self._design(self.parameters, self.gains, config, current.bike.speed_m_s)
             except ValueError as exc:
                 raise ConsoleError("observer_design_failed", str(exc), 422) from None
-            self._apply_design(replace(design, bike=current.bike), observer=config)
+            design = replace(design, bike=current.bike, controllers=current.controllers)
+            self.check_loop(design)
+            self._apply_design(design, observer=config)
         self._event(
             "observer",
             f"observer {config.kind} redesigned (settling {config.settling_time_s:g} s)",
@@ -530,5 +590,6 @@ class Console:
             "parameters": self.parameters.as_dict(self.rig_constants),
             "gains": self.gains.__dict__,
             "observer": self.observer_config.as_dict(),
+            "controller": {"kind": self.controller_kind, **self.transparency_gains.as_dict()},
             "rate_hz": self.settings.loop.rate_hz,
         }

@@ -301,15 +301,28 @@ def linear_realization(
     ``ξ_k = A_c ξ_{k−1} + B_c v_k``, ``u_k = C_c ξ_{k−1} + D_c v_k`` with
     ``ξ_k = [I_{k+1}, σ_{k+1}]`` (the integral term and the derivative filter's minimal state
     of :func:`closed_loop_poles`) and ``v = [θ_h, i, u_{k−1}, δ_k, δ_{k+1|k}]``: eq. (14)-(16),
-    ``u_k = K_p (δ_k − θ_k) + I_k + σ_k − c θ_k``.
+    ``u_k = K_p (δ_k − θ_k) + I_k + σ_k − c θ_k``. As in :func:`closed_loop_poles`, the state
+    of an unused term (``K_i = 0``, ``K_d = 0``) is left out: it would only add ``z = 1`` or
+    ``z = a`` modes that nothing excites.
     """
     _check_dt(dt)
     a, c = _derivative_coefficients(g, dt)
-    A = np.array([[1.0, 0.0], [0.0, a]])
-    B = np.zeros((2, 5))
-    B[0, 0], B[0, 3] = -g.ki * dt, g.ki * dt
-    B[1, 0] = c * (1.0 - a)
-    C = np.array([[1.0, 1.0]])
+    rows_a, rows_b = [], []
+    if g.ki > 0.0:
+        rows_a.append([1.0, 0.0])
+        b = np.zeros(5)
+        b[0], b[3] = -g.ki * dt, g.ki * dt
+        rows_b.append(b)
+    if g.kd > 0.0:
+        rows_a.append([0.0, a])
+        b = np.zeros(5)
+        b[0] = c * (1.0 - a)
+        rows_b.append(b)
+    keep = [j for j, used in enumerate((g.ki > 0.0, g.kd > 0.0)) if used]
+    n = len(keep)
+    A = np.array(rows_a, dtype=float).reshape(n, 2)[:, keep] if n else np.zeros((0, 0))
+    B = np.array(rows_b, dtype=float).reshape(n, 5)
+    C = np.ones((1, n))
     D = np.zeros((1, 5))
     D[0, 0], D[0, 3] = -(g.kp + c), g.kp
     return A, B, C, D

@@ -18,6 +18,7 @@ from backend.rigfile import HandlebarConfig
 from core import controllers as ctl
 from core import direct as dr
 from core import friction as fr
+from core import haptic_analysis as ha
 from core import observer as ob
 from core import pid, sharp
 from core import transparency as tr
@@ -256,3 +257,57 @@ def estimators_step(
     ka_s, ka = ob.observer_step(bank.kalman, s.kalman, voltage_v, angle_rad, current_a)
     di_s, di = dr.direct_step(bank.direct, s.direct, angle_rad, current_a)
     return EstimatorState(lu_s, ka_s, di_s), Estimates(lu, ka, di)
+
+
+# The hands the loop must stay stable with (issue 12's grid: stiffness, damping, inertia).
+HANDS_GRID = tuple(
+    ha.Hands(k, c, j)
+    for k in (0.0, 100.0, 250.0, 500.0)
+    for c in (0.0, 5.0, 10.0)
+    for j in (0.0, 0.025, 0.05)
+)
+
+
+def loop_stability(
+    design: ControlDesign, hands: tuple[ha.Hands, ...] = HANDS_GRID
+) -> ha.LoopStability:
+    """The whole loop as the design would run it — active controller with its feed-forward,
+    active torque estimator, bike at its speed — on the nominal plant with no extra delay,
+    for every hand impedance of ``hands``: the least stable verdict (core.haptic_analysis).
+    What a gain, observer or controller change must keep stable."""
+    bank = design.estimators
+    est = bank.luenberger if design.observer_kind == "luenberger" else bank.kalman
+    controller = ctl.realization(design.bank, design.dt)
+    worst: ha.LoopStability | None = None
+    for h in hands or (ha.Hands(),):
+        loop = ha.closed_loop(
+            plant=design.plant,
+            estimator=est,
+            bike=design.bike,
+            controller=controller,
+            dt=design.dt,
+            hands=h,
+        )
+        verdict = ha.loop_stability(loop, ha.ideal_poles(design.bike, h))
+        if worst is None or (worst.stable, -worst.rig_radius) > (
+            verdict.stable,
+            -verdict.rig_radius,
+        ):
+            worst = verdict
+    assert worst is not None
+    return worst
+
+
+def design_bank_like(
+    design: ControlDesign, kind: str, gains: tr.TransparencyGains
+) -> ctl.ControllerBank:
+    """A controller bank for ``design``'s plant and rate with another kind or tuning (the
+    encoder's deadband carried over). Raises ValueError / UnknownKindError."""
+    old = design.bank.transparency
+    return ctl.ControllerBank(
+        kind=kind,
+        pid=design.pid,
+        transparency=tr.design_transparency(
+            design.plant, design.dt, gains, deadband_rad=old.deadband_rad
+        ),
+    )

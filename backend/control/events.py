@@ -37,6 +37,7 @@ KINDS = (
     "bike_reset",
     "gains",
     "observer",
+    "controller",
     "speed",
     "parameters",
     "rider",

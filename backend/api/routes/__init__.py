@@ -3,6 +3,7 @@
 from backend.api.routes import (
     commands,
     control,
+    controller,
     events,
     identification,
     operator,
@@ -19,6 +20,7 @@ ROUTERS = (
     commands.router,
     operator.router,
     control.router,
+    controller.router,
     sim.router,
     identification.router,
     parameters.router,

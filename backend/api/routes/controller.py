@@ -1,0 +1,118 @@
+"""The handlebar position controller: kind (paper PID or transparency), tuning, loop poles,
+and the live transparency figure (issue 12)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+from fastapi import APIRouter
+from pydantic import BaseModel, Field
+
+from backend.api import schemas as sc
+from backend.api.deps import AUTH, ConsoleDep
+from backend.api.views import poles_list
+from backend.console import Console
+from core.controllers import CONTROLLERS
+
+router = APIRouter(tags=["control"])
+_CHANGE_ERRORS = sc.error_responses(401, 409, 422, 503)
+TRANSPARENCY_WINDOW_S = 5.0  # the live figure's window
+
+
+class ControllerKindView(BaseModel):
+    name: str
+    label: str
+    description: str
+
+
+class Transparency(BaseModel):
+    """RMS of δ − θ_h over the last seconds in RUN, from the telemetry ring (not the tick)."""
+
+    window_s: float
+    samples: int
+    rms_rad: float | None
+    swing_rad: float | None = Field(description="peak-to-peak of δ over the same window")
+
+
+class ControllerView(sc.View):
+    kind: Literal["transparent", "paper"]
+    kinds: list[ControllerKindView]
+    tracking_time_constant_s: float
+    dob_bandwidth_hz: float
+    dob_order: int
+    output_limit_v: float
+    stiffness_v_per_rad: float = Field(description="transparency: feedback on δ − θ_h")
+    closed_loop_poles: list[sc.Pole] = Field(
+        description="the whole loop: controller, torque estimator, bike (nominal plant)"
+    )
+    loop_radius: float = Field(description="largest |z| beyond the bike's own modes")
+    transparency: Transparency
+
+
+class ControllerUpdate(sc.Body):
+    """Any subset: the kind and/or the transparency controller's tuning."""
+
+    kind: Literal["transparent", "paper"] | None = None
+    tracking_time_constant_s: float | None = Field(None, ge=0.0, le=1.0, allow_inf_nan=False)
+    dob_bandwidth_hz: float | None = Field(None, gt=0.0, le=50.0, allow_inf_nan=False)
+    dob_order: Literal[1, 2] | None = None
+    output_limit_v: float | None = Field(None, gt=0.0, le=1000.0, allow_inf_nan=False)
+
+
+def transparency_figure(console: Console, window_s: float = TRANSPARENCY_WINDOW_S) -> Transparency:
+    """Read the ring's last ``window_s`` (samples in RUN only) on the web side."""
+    ring = console.runtime.ring
+    latest = ring.latest()
+    if latest is None:
+        return Transparency(window_s=window_s, samples=0, rms_rad=None, swing_rad=None)
+    n = max(1, round(window_s * console.settings.loop.rate_hz))
+    read = ring.read_since(latest.seq - n, limit=n)
+    pairs = [
+        (s.steer_ref_rad, s.steer_angle_rad)
+        for s in read.samples
+        if s.mode == "RUN" and math.isfinite(s.steer_ref_rad) and math.isfinite(s.steer_angle_rad)
+    ]
+    if not pairs:
+        return Transparency(window_s=window_s, samples=0, rms_rad=None, swing_rad=None)
+    err2 = sum((r - a) ** 2 for r, a in pairs) / len(pairs)
+    refs = [r for r, _ in pairs]
+    return Transparency(
+        window_s=window_s,
+        samples=len(pairs),
+        rms_rad=math.sqrt(err2),
+        swing_rad=max(refs) - min(refs),
+    )
+
+
+def controller_dict(console: Console) -> dict[str, Any]:
+    design = console.runtime.design
+    verdict = console.loop_verdict()
+    return {
+        "kind": design.controller_kind,
+        "kinds": [
+            {"name": e.name, "label": e.label, "description": e.description}
+            for e in CONTROLLERS
+        ],
+        **console.transparency_gains.as_dict(),
+        "stiffness_v_per_rad": design.bank.transparency.stiffness_v_per_rad,
+        "closed_loop_poles": poles_list(list(verdict.poles)),
+        "loop_radius": verdict.rig_radius,
+        "transparency": transparency_figure(console).model_dump(),
+    }
+
+
+@router.get("/api/controller", response_model=ControllerView)
+def get_controller(console: ConsoleDep) -> dict[str, Any]:
+    """Active position controller, its tuning, the whole loop's poles, live transparency."""
+    return controller_dict(console)
+
+
+@router.put(
+    "/api/controller", response_model=ControllerView, dependencies=AUTH, responses=_CHANGE_ERRORS
+)
+def put_controller(console: ConsoleDep, body: ControllerUpdate) -> dict[str, Any]:
+    """Switch kind and/or retune; an unstable loop is refused (422 with the poles), nothing
+    changes."""
+    console.set_controller(**body.model_dump(exclude_none=True))
+    return controller_dict(console)

@@ -1,0 +1,102 @@
+"""GET/PUT /api/controller (issue 12): kinds from the registry, refused unstable tunings with
+the whole loop's poles, switching kind, the live transparency figure, the sidecar."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from backend.api import create_app
+from backend.api.routes.controller import transparency_figure
+from backend.console import Console
+from backend.settings import load_settings
+from core.rider import RiderProfile
+
+TOKEN = "s3cret-token"
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    settings = load_settings(
+        paths={"data_dir": tmp_path_factory.mktemp("data")},
+        server={"token": TOKEN},
+        rig={"simulated_stale_after_periods": 30, "sim_drive_watchdog_periods": 30},
+        safety={"operator_timeout_s": 2.0},
+    )
+    console = Console(settings, with_viewer=False)
+    app = create_app(console)
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        c.headers["Authorization"] = f"Bearer {TOKEN}"
+        deadline = time.monotonic() + 5.0
+        while c.get("/api/status").json()["seq"] < 10 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        yield c
+
+
+def test_get_lists_the_registry_and_a_stable_loop(client):
+    body = client.get("/api/controller").json()
+    assert body["kind"] == "transparent"  # the shipped default
+    assert [k["name"] for k in body["kinds"]] == ["transparent", "paper"]
+    assert body["loop_radius"] < 1.0 and body["closed_loop_poles"]
+    assert body["stiffness_v_per_rad"] > 400.0  # stiffer than the PID's 100 V/rad
+    assert body["transparency"]["window_s"] > 0
+
+
+def test_unstable_tuning_is_refused_with_the_poles_and_nothing_changes(client):
+    before = client.get("/api/controller").json()
+    r = client.put("/api/controller", json={"dob_bandwidth_hz": 30.0, "tracking_time_constant_s": 0})
+    assert r.status_code == 422
+    body = r.json()
+    assert body["code"] == "unstable_loop"
+    assert max(p["abs"] for p in body["closed_loop_poles"]) > 1.0
+    after = client.get("/api/controller").json()
+    assert after["dob_bandwidth_hz"] == before["dob_bandwidth_hz"]
+    assert after["kind"] == before["kind"]
+
+
+def test_bad_bodies_are_validation_errors(client):
+    for bad in ({"kind": "magic"}, {"dob_order": 3}, {"dob_bandwidth_hz": -1}, {"nope": 1}):
+        r = client.put("/api/controller", json=bad)
+        assert r.status_code == 422 and r.json()["code"] == "validation_error", bad
+
+
+def test_switch_kind_and_back(client):
+    r = client.put("/api/controller", json={"kind": "paper"})
+    assert r.status_code == 200 and r.json()["kind"] == "paper"
+    assert client.app.state.console.runtime.design.controller_kind == "paper"
+    assert client.app.state.console.sidecar()["controller"]["kind"] == "paper"
+    r = client.put("/api/controller", json={"kind": "transparent", "dob_bandwidth_hz": 7.0})
+    assert r.status_code == 200 and r.json()["dob_bandwidth_hz"] == 7.0
+    client.put("/api/controller", json={"dob_bandwidth_hz": 8.0})
+
+
+def test_live_transparency_figure_reads_the_ring_in_run(tmp_path):
+    """Lockstep console in RUN under a rider step: the figure is the RMS of δ − θ_h over the
+    RUN samples of the window, computed from the ring on the reader's side."""
+    settings = load_settings(paths={"data_dir": tmp_path})
+    console = Console(settings, lockstep=True, with_viewer=False)
+    try:
+        for _ in range(20):
+            console.rig.advance()
+            console.runtime.tick()
+        assert transparency_figure(console).samples == 0  # IDLE: nothing to say
+        console.heartbeat("test")
+        console.arm()
+        console.set_rider(RiderProfile("step", torque_nm=10.0))
+        for _ in range(300):
+            console.heartbeat("test")
+            console.rig.advance()
+            console.runtime.tick()
+        fig = transparency_figure(console, window_s=2.0)
+        ring = console.runtime.ring
+        samples = ring.read_since(ring.latest().seq - 200, limit=200).samples
+        err = [s.steer_ref_rad - s.steer_angle_rad for s in samples if s.mode == "RUN"]
+        assert fig.samples == len(err) == 200
+        assert fig.rms_rad == pytest.approx(math.sqrt(np.mean(np.square(err))))
+        assert fig.rms_rad < 0.05 * fig.swing_rad + 1e-3  # transparent: a few % of the swing
+    finally:
+        console.stop()
