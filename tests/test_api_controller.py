@@ -48,7 +48,8 @@ def test_get_lists_the_registry_and_a_stable_loop(client):
 
 def test_unstable_tuning_is_refused_with_the_poles_and_nothing_changes(client):
     before = client.get("/api/controller").json()
-    r = client.put("/api/controller", json={"dob_bandwidth_hz": 30.0, "tracking_time_constant_s": 0})
+    too_fast = {"dob_bandwidth_hz": 30.0, "tracking_time_constant_s": 0}
+    r = client.put("/api/controller", json=too_fast)
     assert r.status_code == 422
     body = r.json()
     assert body["code"] == "unstable_loop"
