@@ -1,5 +1,8 @@
 // PID gains (paper eq. 14–16): PUT /api/gains; a refused set (422) shows its errors next to
 // the fields and the form is re-read from GET, which shows that nothing changed.
+// The position controller (issue 12): GET/PUT /api/controller — which kind drives the bar
+// (transparent | paper), the transparency tuning, and the live transparency figure (RMS of
+// δ − θ_h over the last seconds in RUN, computed by the server from the telemetry ring).
 
 import { get, put } from "../api.js";
 import { buildFields, clearErrors, el, fill, poleText, readValues, showErrors } from "../forms.js";
@@ -13,9 +16,43 @@ const FIELDS = [
   { name: "output_limit_v", label: "output limit", unit: "V" },
 ];
 
+const CONTROLLER_FIELDS = [
+  { name: "kind", label: "controller", kind: "select", options: ["transparent", "paper"] },
+  { name: "tracking_time_constant_s", label: "T_e (tracking)", unit: "s" },
+  { name: "dob_bandwidth_hz", label: "DOB bandwidth", unit: "Hz" },
+  { name: "dob_order", label: "DOB order", kind: "select", options: ["2", "1"] },
+  { name: "output_limit_v", label: "output limit", unit: "V" },
+];
+const TRANSPARENCY_POLL_MS = 1000;
+
+function transparencyText(t) {
+  if (!t || t.rms_rad == null) return "— (not in RUN)";
+  const rms = (1e3 * t.rms_rad).toFixed(2);
+  const share = t.swing_rad > 0 ? ` = ${((100 * t.rms_rad) / t.swing_rad).toFixed(1)} % of δ's swing` : "";
+  return `RMS |δ − θ_h| ${rms} mrad over ${t.window_s} s${share}`;
+}
+
 export class GainsPanel {
   constructor(root) {
     this.root = root;
+    const cform = el("form", { id: "controller-form", novalidate: true });
+    this.cinputs = buildFields(cform, "controller", CONTROLLER_FIELDS);
+    this.capply = el("button", { type: "submit", id: "controller-apply", text: "Apply controller" });
+    cform.append(this.capply);
+    this.figure = el("p", { id: "controller-transparency", class: "figure", text: "—" });
+    this.cpoles = el("p", { id: "controller-loop", class: "poles" });
+    root.append(
+      el("h4", { text: "Position controller" }),
+      cform,
+      el("h4", { text: "Transparency (live)" }),
+      this.figure,
+      this.cpoles,
+      el("h4", { text: "PID gains (kind paper)" }),
+    );
+    cform.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.submitController();
+    });
     const form = el("form", { id: "gains-form", novalidate: true });
     this.inputs = buildFields(form, "gains", FIELDS);
     this.apply = el("button", { type: "submit", id: "gains-apply", text: "Apply gains" });
@@ -31,7 +68,41 @@ export class GainsPanel {
   async load() {
     const res = await get("/api/gains");
     if (res.ok) this.show(res.data);
+    await this.loadController(true);
+    if (!this.timer) this.timer = setInterval(() => this.loadController(false), TRANSPARENCY_POLL_MS);
     return res;
+  }
+
+  async loadController(fillForm) {
+    const res = await get("/api/controller");
+    if (!res.ok) return res;
+    if (fillForm) fill(this.cinputs, { ...res.data, dob_order: String(res.data.dob_order) }, 6);
+    this.figure.textContent = transparencyText(res.data.transparency);
+    this.cpoles.textContent =
+      `${res.data.kind}: whole-loop largest |z| ${res.data.loop_radius.toFixed(4)} ` +
+      "(beyond the bike's own modes)";
+    return res;
+  }
+
+  async submitController() {
+    const body = readValues(this.cinputs);
+    body.dob_order = Number(body.dob_order);
+    this.capply.disabled = true;
+    const res = await put("/api/controller", body);
+    this.capply.disabled = false;
+    if (res.ok) {
+      clearErrors("controller", this.cinputs);
+      toast(`controller ${res.data.kind}`, "ok");
+      await this.loadController(true);
+      return;
+    }
+    showErrors("controller", this.cinputs, res, Object.keys(body));
+    if (res.data?.closed_loop_poles) {
+      const worst = Math.max(...res.data.closed_loop_poles.map((p) => Math.hypot(p.real, p.imag)));
+      document.getElementById("controller-form-error").textContent +=
+        ` — largest |z| ${worst.toFixed(4)} over ${res.data.closed_loop_poles.length} poles`;
+    }
+    await this.loadController(true); // what the loop really runs with
   }
 
   show(data) {

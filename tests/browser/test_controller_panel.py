@@ -1,0 +1,28 @@
+"""The gains panel's controller block (issue 12): kind and tuning from GET /api/controller, a
+refused unstable tuning shown with its poles and nothing changed, the live figure."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+from playwright.sync_api import Page, expect
+
+pytestmark = pytest.mark.browser
+
+
+def test_controller_kind_refusal_and_live_figure(page: Page, api: httpx.Client) -> None:
+    before = api.get("/api/controller").json()
+    expect(page.locator("#controller-kind")).to_have_value(before["kind"])
+    # IDLE: the figure says there is nothing to measure (tests/test_api_controller.py checks
+    # the figure itself in RUN)
+    expect(page.locator("#controller-transparency")).to_contain_text("not in RUN", timeout=5000)
+    expect(page.locator("#controller-loop")).to_contain_text("largest |z|")
+    page.fill("#controller-dob_bandwidth_hz", "30")
+    page.fill("#controller-tracking_time_constant_s", "0")
+    page.click("#controller-apply")
+    expect(page.locator("#controller-form-error")).to_contain_text("unstable", timeout=10000)
+    expect(page.locator("#controller-form-error")).to_contain_text("largest |z|")
+    assert api.get("/api/controller").json()["dob_bandwidth_hz"] == before["dob_bandwidth_hz"]
+    expect(page.locator("#controller-dob_bandwidth_hz")).to_have_value(
+        f"{before['dob_bandwidth_hz']:g}", timeout=10000
+    )
