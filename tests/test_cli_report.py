@@ -110,7 +110,7 @@ def test_command_writes_every_figure_as_a_sensible_png(generated):
 @pytest.mark.slow
 def test_report_shows_every_figure_with_a_caption(generated):
     report = (generated["out"] / "report.md").read_text(encoding="utf-8")
-    assert len(markdown.FIGURE_FILES) == 10
+    assert len(markdown.FIGURE_FILES) == 12
     for name in markdown.FIGURE_FILES:
         assert f"]({name})" in report, name
         caption = next(line for line in report.splitlines() if line.startswith(f"`{name}`: "))

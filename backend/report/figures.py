@@ -347,35 +347,92 @@ def estimators_figure(d: st.ClosedLoopRun) -> Figure:
     return fig
 
 
-def pid_tracking_figure(d: st.ClosedLoopRun) -> Figure:
-    """Paper Fig. 9: δ and θ_h, their difference and the motor voltage."""
+def pid_tracking_figure(d: st.ClosedLoopRun, t: st.ClosedLoopRun | None = None) -> Figure:
+    """Paper Fig. 9: δ and θ_h, their difference and the motor voltage; with ``t``, the same
+    run under the transparency controller beside the paper's PID."""
+    runs = [("paper PID", d, "tab:red")] + ([("transparent", t, "tab:green")] if t else [])
     fig, axes = _figure(3, 8.0)
     ax, ax_e, ax_u = axes[:, 0]
-    ax.plot(d.time_s, RAD_TO_DEG * d.steer_ref_rad, color="tab:blue", label="reference δ (bike)")
-    ax.plot(
-        d.time_s,
-        RAD_TO_DEG * d.steer_angle_rad,
-        color="tab:red",
-        linestyle="--",
-        label="handlebar θ_h (encoder)",
-    )
-    ax_e.plot(d.time_s, 1e3 * d.tracking_error_rad, color="black")
+    for name, r, color in runs:
+        ax.plot(r.time_s, RAD_TO_DEG * r.steer_ref_rad, color=color, linewidth=2.5, alpha=0.35,
+                label=f"δ (bike), {name}")
+        ax.plot(r.time_s, RAD_TO_DEG * r.steer_angle_rad, color=color, linestyle="--",
+                label=f"θ_h (encoder), {name}")
+        w = (r.time_s > 0) & (r.time_s <= r.window_s + 1e-9)
+        e = r.tracking_error_rad
+        swing = float(np.ptp(r.steer_ref_rad[w]))
+        ax_e.plot(r.time_s, 1e3 * e, color=color,
+                  label=f"{name}: RMS {100 * st.rms(e[w]) / swing:.1f} % of δ's swing, "
+                  f"peak {1e3 * float(np.max(np.abs(e[w]))):.1f} mrad")
+        ax_u.plot(r.time_s, r.voltage_v, color=color)
     ax_e.axhline(0.0, color="0.3", linewidth=0.8)
-    ax_u.plot(d.time_s, d.voltage_v, color="0.3")
     ax.set_ylabel("steer angle [deg]")
     ax_e.set_ylabel("δ − θ_h [mrad]")
     ax_u.set_ylabel("motor voltage u [V]")
     ax_u.set_xlabel("time since the rider's step [s]")
-    ax.legend(loc="lower left", fontsize=9)
+    ax.legend(loc="lower left", fontsize=8)
+    ax_e.legend(loc="upper right", fontsize=8)
     g = d.gains
     ax.set_title(
         f"PID K_p = {g.kp:g} V/rad, K_i = {g.ki:g} V/(rad s), K_d = {g.kd:g} V s/rad, "
-        f"T_f = {1e3 * g.derivative_filter_s:g} ms; rider pushes {d.step_nm:g} N m at t = 0"
+        f"T_f = {1e3 * g.derivative_filter_s:g} ms; rider pushes {d.step_nm:g} N m at t = 0",
+        fontsize=9,
     )
     fig.suptitle(
-        f"Fig. 9 (paper): PID tracking of the bike's steer angle δ by the handlebar θ_h "
-        f"(closed haptic loop, {d.speed_m_s:g} m/s)"
+        f"Fig. 9 (paper): handlebar θ_h tracking the bike's δ ({d.speed_m_s:g} m/s)\n"
+        "paper PID vs transparency controller, same run"
     )
+    return fig
+
+
+def bode_figure(h: Any) -> Figure:
+    """θ_h/δ of the whole loop (linear), both controllers and speeds; the nonlinear rig's
+    sine points; the ±1 dB / ±10° band to 3 Hz."""
+    fig, axes = _figure(2, 7.0)
+    ax_m, ax_p = axes[:, 0]
+    styles = {"transparent": "tab:green", "paper": "tab:red"}
+    for (kind, speed), resp in h.bode.items():
+        ls = "-" if speed == h.speeds[0] else ":"
+        bw = h.bandwidth_hz[(kind, speed)]
+        ax_m.semilogx(h.frequency_hz, 20 * np.log10(np.abs(resp)), color=styles[kind],
+                      linestyle=ls, label=f"{kind}, {speed:g} m/s (bandwidth {bw:.2f} Hz)")
+        ax_p.semilogx(h.frequency_hz, np.degrees(np.angle(resp)), color=styles[kind],
+                      linestyle=ls)
+    for (kind, speed), pts in h.sines.items():
+        ax_m.semilogx(h.sine_hz, 20 * np.log10(np.abs(pts)), "o", color=styles[kind],
+                      label=f"{kind}, {speed:g} m/s: sines on the nonlinear rig")
+        ax_p.semilogx(h.sine_hz, np.degrees(np.angle(pts)), "o", color=styles[kind])
+    for ax, bound in ((ax_m, 1.0), (ax_p, 10.0)):
+        ax.axhspan(-bound, bound, xmax=np.log10(3.0 / 0.1) / np.log10(100.0), color="tab:green",
+                   alpha=0.1)
+        ax.axvline(3.0, color="0.5", linewidth=0.8)
+    ax_m.set_ylabel("|θ_h/δ| [dB]")
+    ax_p.set_ylabel("phase [deg]")
+    ax_p.set_xlabel("frequency of the rider's torque [Hz]")
+    ax_m.legend(fontsize=8)
+    fig.suptitle("θ_h/δ of the whole haptic loop (bar, motor, estimator, bike, controller)")
+    return fig
+
+
+def robustness_figure(h: Any) -> Figure:
+    """Largest |z| beyond the held bike's own modes over the grid, per controller and delay."""
+    fig, axes = _figure(1, 5.0, cols=2, sharex=False)
+    for col, kind in enumerate(("transparent", "paper")):
+        ax = axes[0, col]
+        pts = h.grid[kind]
+        for d, marker in ((0, "o"), (1, "x")):
+            sel = [p for p in pts if p.delay_samples == d]
+            k = [p.hands.stiffness_nm_per_rad + 8 * p.hands.damping_nm_s_per_rad for p in sel]
+            r = [p.stability.rig_radius for p in sel]
+            bad = sum(not p.stability.stable for p in sel)
+            ax.scatter(k, r, marker=marker, s=12, alpha=0.6,
+                       label=f"extra delay {d}: {bad}/{len(sel)} unstable")
+        ax.axhline(1.0, color="tab:red", linewidth=1.0)
+        ax.set_title(kind)
+        ax.set_xlabel("hand stiffness k + 8·c (jitter by damping) [N m/rad]")
+        ax.set_ylabel("largest |z| (rig modes)")
+        ax.legend(fontsize=8)
+    fig.suptitle("Robustness grid: J_eq, β'_eq ±30 %, hands k, c, J_hand, 20 and 8 m/s")
     return fig
 
 
@@ -520,10 +577,15 @@ FIGURES: tuple[FigureBuilder, ...] = (
         "adaptive_convergence.png", lambda r: adaptive_convergence_figure(r.identification)
     ),
     FigureBuilder("fig08_estimators.png", lambda r: estimators_figure(r.closed_loop)),
-    FigureBuilder("fig09_pid_tracking.png", lambda r: pid_tracking_figure(r.closed_loop)),
+    FigureBuilder(
+        "fig09_pid_tracking.png",
+        lambda r: pid_tracking_figure(r.closed_loop, r.closed_loop_transparent),
+    ),
     FigureBuilder("fig10_blocked_torque.png", lambda r: blocked_torque_figure(r.blocked)),
     FigureBuilder("fig11_blocked_current.png", lambda r: blocked_current_figure(r.blocked)),
     FigureBuilder("fig12_blocked_angle.png", lambda r: blocked_angle_figure(r.blocked)),
+    FigureBuilder("transparency_bode.png", lambda r: bode_figure(r.haptic)),
+    FigureBuilder("transparency_robustness.png", lambda r: robustness_figure(r.haptic)),
 )
 
 

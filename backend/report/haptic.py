@@ -300,7 +300,13 @@ class GridPoint:
 
 
 def robustness_grid(
-    settings: Settings, kind: str, speeds: tuple[float, ...] = (20.0, 8.0)
+    settings: Settings,
+    kind: str,
+    speeds: tuple[float, ...] = (20.0, 8.0),
+    *,
+    stiffness: tuple[float, ...] = HAND_STIFFNESS,
+    damping: tuple[float, ...] = HAND_DAMPING,
+    inertia: tuple[float, ...] = HAND_INERTIA,
 ) -> list[GridPoint]:
     """Poles over J_eq, β'_eq ±30 %, hands (k, c, J_hand) and 0/1 extra delay (β_s is
     nonlinear: the nonlinear step cases cover it)."""
@@ -308,7 +314,7 @@ def robustness_grid(
     blocks = {speed: loop_blocks(settings, kind, speed) for speed in speeds}
     out = []
     for speed, fj, fb, k, c, jh, d in itertools.product(
-        speeds, PARAM_FACTORS, PARAM_FACTORS, HAND_STIFFNESS, HAND_DAMPING, HAND_INERTIA, (0, 1)
+        speeds, PARAM_FACTORS, PARAM_FACTORS, stiffness, damping, inertia, (0, 1)
     ):
         plant = replace(
             nominal,
@@ -335,4 +341,46 @@ def rest_case(settings: Settings, kind: str, speed_m_s: float, duration_s: float
     return (
         float(np.ptp(trace.steer_angle_rad[m])),
         float(np.ptp((trace.steer_angle_rad - trace.steer_ref_rad)[m])),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class HapticStudy:
+    """What ``countersteer report`` shows of issue 12: the Bode plot of θ_h/δ (linear loop,
+    both controllers, both speeds, with the nonlinear rig's sine points at 20 m/s) and the
+    robustness grid's verdicts."""
+
+    speeds: tuple[float, ...]
+    frequency_hz: np.ndarray
+    bode: dict[tuple[str, float], np.ndarray]  # (kind, speed) -> θ_h/δ
+    bandwidth_hz: dict[tuple[str, float], float]
+    sine_hz: tuple[float, ...]
+    sines: dict[tuple[str, float], np.ndarray]  # nonlinear rig, (kind, speed) -> θ_h/δ
+    grid: dict[str, list[GridPoint]]
+
+
+def haptic_study(settings: Settings, speeds: tuple[float, ...] = (20.0, 8.0)) -> HapticStudy:
+    f = np.geomspace(0.1, 10.0, 120)
+    bode_ = {(k, v): bode(settings, k, v, f) for k in KINDS for v in speeds}
+    sines = {
+        (k, speeds[0]): np.array(
+            [sine_case(settings, k, speeds[0], fq) for fq in SINE_FREQUENCIES_HZ]
+        )
+        for k in KINDS
+    }
+    return HapticStudy(
+        speeds=speeds,
+        frequency_hz=f,
+        bode=bode_,
+        bandwidth_hz={key: bandwidth_hz(f, h) for key, h in bode_.items()},
+        sine_hz=SINE_FREQUENCIES_HZ,
+        sines=sines,
+        # the grid's corners (the bench runs the whole grid: bench/results/haptic.md)
+        grid={
+            k: robustness_grid(
+                settings, k, speeds, stiffness=(0.0, 500.0), damping=(0.0, 10.0),
+                inertia=(0.0, 0.05),
+            )
+            for k in KINDS
+        },
     )

@@ -24,6 +24,8 @@ FIGURE_FILES = (
     "fig10_blocked_torque.png",
     "fig11_blocked_current.png",
     "fig12_blocked_angle.png",
+    "transparency_bode.png",
+    "transparency_robustness.png",
 )
 """Every PNG the report writes, in the order report.md shows them."""
 
@@ -147,6 +149,21 @@ def captions(d: st.ReportData) -> dict[str, tuple[str, str]]:
             "estimate is the measurement; its one-step prediction (the a-priori estimate, "
             "i.e. the predictor form of eq. 20) shows what the model predicts. Kalman: "
             "filtered estimate.",
+        ),
+        "transparency_bode.png": (
+            "θ_h/δ of the whole haptic loop (issue 12)",
+            "Frequency response of the handlebar angle to the bike's steer angle for a rider "
+            "torque input, from the whole loop as one linear system (core.haptic_analysis: bar, "
+            "motor, torque estimator, bike, controller, exact ZOH); dots: rider-torque sines "
+            "on the nonlinear rig simulator at 20 m/s. Green band: the ±1 dB / ±10° target up "
+            "to 3 Hz. Solid 20 m/s, dotted 8 m/s.",
+        ),
+        "transparency_robustness.png": (
+            "Robustness grid (issue 12)",
+            "Largest closed-loop |z| once the held bike's own unstable modes are set aside, "
+            "for J_eq and β'_eq ±30 %, hands 0 or 500 N m/rad, 0 or 10 N m s/rad, 0 or "
+            "0.05 kg m² (the grid's corners; bench/results/haptic.md has the whole grid), at "
+            "20 and 8 m/s, without (o) and with (x) one extra sample of measurement delay.",
         ),
         "fig12_blocked_angle.png": (
             "Fig. 12 — estimated vs measured handlebar angle",
@@ -548,6 +565,68 @@ def _pid_section(d: st.ReportData) -> list[str]:
     return lines
 
 
+def _transparency_section(d: st.ReportData) -> list[str]:
+    t, h = d.closed_loop_transparent, d.haptic
+    if t is None or h is None:
+        return []
+    rows = []
+    for name, r in (("paper PID", d.closed_loop), ("transparent", t)):
+        w = (r.time_s > 0) & (r.time_s <= r.window_s + 1e-9)
+        e = r.tracking_error_rad
+        swing = float(np.ptp(r.steer_ref_rad[w]))
+        lu = r.metrics["Luenberger"]
+        rows.append([
+            name,
+            f"{1e3 * swing:.1f}",
+            f"{100 * st.rms(e[w]) / swing:.1f} %",
+            f"{1e3 * float(np.max(np.abs(e[w]))):.1f}",
+            f"{lu.settling_s:.2f} s",
+            f"{100 * lu.overshoot:.1f} %",
+            f"{lu.stuck_share:.0%}",
+        ])
+    bw_rows = [
+        [kind, f"{speed:g} m/s", f"{bw:.2f} Hz"] for (kind, speed), bw in h.bandwidth_hz.items()
+    ]
+    grid_rows = []
+    for kind, pts in h.grid.items():
+        for delay in (0, 1):
+            sel = [p for p in pts if p.delay_samples == delay]
+            bad = sum(not p.stability.stable for p in sel)
+            worst = max(p.stability.rig_radius for p in sel)
+            grid_rows.append([kind, str(delay), f"{bad}/{len(sel)}", f"{worst:.4f}"])
+    return [
+        "## Transparency controller (issue 12)",
+        "",
+        "docs/haptic.md: a disturbance observer cancels the rider's torque and the friction, "
+        "and the exact discrete handlebar model is inverted so that θ_h lands on the bike's "
+        "predicted δ; the paper's PID stays selectable as `paper`. Same run as Fig. 8/9 "
+        f"({t.step_nm:g} N m at {t.speed_m_s:g} m/s), both controllers:",
+        "",
+        *_table(
+            ["controller", "δ swing [mrad]", "RMS δ−θ_h / swing", "peak [mrad]",
+             "Luenberger settling", "overshoot", "bar stuck"],
+            rows,
+            "lrrrrrr",
+        ),
+        "",
+        "How compensation changes the Fig. 8 comparison: the transparency controller holds "
+        "the bar on δ, which moves slowly, so the bar spends more time stuck or crawling; "
+        "there the rider torque is known only within ±β_s (the band of Fig. 8) and the "
+        "Luenberger estimate wanders inside that band, which the paper's 0.2 s / 5 % figure "
+        "does not allow for. Under the PID the rider's push moves the bar and the friction "
+        "direction is known.",
+        "",
+        "Bandwidth of θ_h/δ (first frequency leaving ±1 dB / ±10°, linear loop):",
+        "",
+        *_table(["controller", "speed", "bandwidth"], bw_rows, "llr"),
+        "",
+        "Robustness grid (poles of the whole loop):",
+        "",
+        *_table(["controller", "extra delay", "unstable", "worst radius"], grid_rows, "llrr"),
+        "",
+    ]
+
+
 def _setup_section(d: st.ReportData) -> list[str]:
     cfg, hb, p = d.settings, d.sensors, d.plant
     return [
@@ -583,5 +662,6 @@ def render(d: st.ReportData) -> str:
         *_identification_section(d),
         *_estimators_section(d),
         *_pid_section(d),
+        *_transparency_section(d),
     ]
     return "\n".join(lines).rstrip() + "\n"

@@ -29,6 +29,7 @@ import math
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -431,6 +432,7 @@ def closed_loop_step(
     step_nm: float = PAPER_STEP_TORQUE_NM,
     window_s: float = 3.0,
     lead_s: float = 0.5,
+    controller_kind: str | None = None,
 ) -> ClosedLoopRun:
     """Run the console tick by tick (lockstep simulated rig, no threads, no viewer).
 
@@ -441,6 +443,10 @@ def closed_loop_step(
     """
     from backend.console import Console  # the service stack: import only when used
 
+    if controller_kind is not None:
+        settings = settings.model_copy(
+            update={"controller": settings.controller.model_copy(update={"kind": controller_kind})}
+        )
     dt = 1.0 / settings.loop.rate_hz
     with tempfile.TemporaryDirectory(prefix="countersteer-report-") as data_dir:
         bound = settings.model_copy(
@@ -647,8 +653,10 @@ class ReportData:
     sweep: SpeedSweep
     facts: SharpFacts
     identification: IdentificationStudy
-    closed_loop: ClosedLoopRun
+    closed_loop: ClosedLoopRun  # the paper's PID (Fig. 8, 9 as in the paper)
     blocked: BlockedRun
+    closed_loop_transparent: ClosedLoopRun | None = None  # same run, transparency controller
+    haptic: Any = None  # backend.report.haptic.HapticStudy: Bode, robustness grid
 
 
 def compute_report_data(
@@ -658,8 +666,11 @@ def compute_report_data(
     sensors: HandlebarConfig,
     rig: RigConstants,
 ) -> ReportData:
-    """Run every study (4-8 s on a 2-core machine)."""
-    closed = closed_loop_step(settings)
+    """Run every study (10-20 s on a 2-core machine)."""
+    from backend.report import haptic as hs  # imports the console's blocks
+
+    closed = closed_loop_step(settings, controller_kind="paper")
+    transparent = closed_loop_step(settings, controller_kind="transparent")
     return ReportData(
         settings=settings,
         plant=plant,
@@ -671,4 +682,6 @@ def compute_report_data(
         identification=identification_study(plant, sensors, rig, settings.loop.rate_hz),
         closed_loop=closed,
         blocked=blocked_pwm(closed.design, plant, sensors),
+        closed_loop_transparent=transparent,
+        haptic=hs.haptic_study(settings),
     )
