@@ -108,9 +108,12 @@ def main() -> int:
         "",
         "## Robustness: step on the nonlinear rig (20 m/s, τ̂ feeds the bike)",
         "",
-        "Target: stable and within 2× the step target (RMS ≤ 10 %, peak ≤ 10 mrad).",
+        "Target: stable and within 2× the step target (RMS ≤ 10 %, peak ≤ 10 mrad). *Bounded*: "
+        "|θ_h| stayed below the trip angle and the last second's δ − θ_h spans < 10 mrad (a "
+        "limit cycle held by the drive's limits is not bounded); stability proper: the pole "
+        "grid below.",
         "",
-        "| controller | case | stable | RMS δ−θ_h | peak [mrad] | within 2× |",
+        "| controller | case | bounded | RMS δ−θ_h | peak [mrad] | within 2× |",
         "|---|---|---|---|---|---|",
     ]
     cases: list[tuple[str, dict]] = []
@@ -125,9 +128,12 @@ def main() -> int:
     for kind in hs.KINDS:
         for name, kw in cases:
             r = hs.step_case(settings, kind, 20.0, **kw)
-            ok = r.stable and r.rms_share <= 0.10 and r.peak_rad <= 0.010
+            tail = r.trace.time_s > r.trace.time_s[-1] - 1.0
+            spread = float(np.ptp((r.trace.steer_ref_rad - r.trace.steer_angle_rad)[tail]))
+            bounded = r.stable and spread < 0.010
+            ok = bounded and r.rms_share <= 0.10 and r.peak_rad <= 0.010
             lines.append(
-                f"| {kind} | {name} | {verdict(r.stable)} | {pct(r.rms_share)} | "
+                f"| {kind} | {name} | {verdict(bounded)} | {pct(r.rms_share)} | "
                 f"{mrad(r.peak_rad)} | {verdict(ok)} |"
             )
     lines += [
@@ -168,7 +174,7 @@ def main() -> int:
             f"| {kind} | {speed:g} m/s | {mrad(theta_pp)} | {mrad(err_pp)} | "
             f"{verdict(theta_pp < 0.001)} |"
         )
-    lines += ["", f"Total {time.perf_counter() - t0:.0f} s."]
+    lines += ["", f"Total {time.perf_counter() - t0:.0f} s (wall, shared machine)."]
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
