@@ -11,13 +11,11 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
+from backend.errors import CountersteerError
 
-class CommandRefusedError(Exception):
-    """The loop refused a command; ``code`` is machine-readable, ``str()`` is the sentence."""
 
-    def __init__(self, code: str, message: str) -> None:
-        super().__init__(message)
-        self.code = code
+class CommandRefusedError(CountersteerError):
+    """The loop refused a command (409); ``code`` is machine-readable, ``str()`` the sentence."""
 
 
 @dataclass
@@ -42,6 +40,12 @@ class Reset(Command):
 
 
 @dataclass
+class ResetBike(Command):
+    """Virtual bike upright and straight; a latched FAULT/ESTOP is reset too if its cause is
+    gone (refused, nothing changed, if it is not)."""
+
+
+@dataclass
 class SetSpeed(Command):
     speed_m_s: float
     bike_model: Any  # core.sharp.DiscreteSharp, discretized by the caller
@@ -53,6 +57,7 @@ class ApplyDesign(Command):
 
     design: Any  # backend.control.blocks.ControlDesign
     parameters: Any = None  # backend.control.parameters.ParameterSet when a new set is applied
+    applied: Any = None  # backend.console.AppliedSettings: swapped with the design, one step
 
 
 @dataclass

@@ -32,7 +32,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from backend.cli.simulate import simulate_run_columns
 from backend.control.blocks import (
     ControlDesign,
     estimators_initial,
@@ -43,6 +42,7 @@ from backend.control.telemetry import TelemetrySample
 from backend.rigfile import HandlebarConfig, RigConstants
 from backend.runio import RunData
 from backend.settings import Settings
+from backend.simulation_runs import simulate_run_columns
 from core import friction as fr
 from core import identification as ident
 from core import observer as ob
@@ -451,6 +451,7 @@ def closed_loop_step(
         try:
 
             def tick() -> tuple[TelemetrySample, RigSample]:
+                console.heartbeat("report")  # this script is the operator: it holds the lease
                 console.rig.advance()  # type: ignore[attr-defined]
                 sample = console.runtime.tick()
                 return sample, console.rig.drive.last_sample  # type: ignore[attr-defined]
