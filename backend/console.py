@@ -38,6 +38,7 @@ from core.rider import RiderProfile
 
 log = logging.getLogger(__name__)
 COMMAND_TIMEOUT_PERIODS = 50
+CAN_LOG_NAME = "CAN.log"  # candump format beside RUN.csv: can.LogReader, cantools decode
 
 
 class ConsoleError(CountersteerError):
@@ -132,7 +133,14 @@ class Console:
         self._settings_lock = threading.RLock()
         self.command_timeout_s = COMMAND_TIMEOUT_PERIODS * self.dt + 1.0
         self.lockstep_periods_per_command = COMMAND_TIMEOUT_PERIODS
-        self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
+        self._stopped = False
+        self.recorder = Recorder(
+            self.runtime.ring,
+            self.data_dir,
+            sidecar=self.sidecar,
+            on_start=self._start_can_log,
+            on_stop=self._stop_can_log,
+        )
         if self.rig.rider is not None:  # the simulated balancing rider watches the virtual bike
             self.rig.rider.set_bike_source(self.runtime.bike_view)
         self.viewer: Any = None
@@ -164,18 +172,54 @@ class Console:
             self.events.start()
             self.runtime.start()
 
-    def stop(self) -> None:
-        """Motor to zero, recording closed, threads stopped. Safe to call twice."""
+    def stop(self, reason: str = "shutdown") -> None:
+        """Motor to zero, recording closed, threads stopped. Safe to call twice.
+
+        Driving (RUN, IDENTIFY) is ended by the e-stop first, and an open recording keeps the
+        tick that carries the zero command as its last row; its sidecar's ``ended`` says
+        ``reason`` (``"sigterm"``, ``"shutdown"``, ...) and that last command."""
+        if self._stopped:
+            return
+        self._stopped = True
         try:
+            self._zero_command_tick()
             self.runtime.stop()
         finally:
-            self.recorder.close()
+            self.recorder.close(ended=reason)
             self.identification.close()
             if self.viewer is not None:
                 self.viewer.stop()
                 self.viewer = None
             self.rig.close()
             self.events.stop()  # after the loop: its last events reach the file
+
+    def _zero_command_tick(self) -> None:
+        """Make sure a tick commanding zero is in the ring (so in any open recording) before
+        the loop stops: an e-stop if the motor may be driven, then wait for that tick."""
+        rt = self.runtime
+        driving = rt.status.mode.value in ("RUN", "IDENTIFY")
+        if driving:
+            rt.request_estop()
+        if self.lockstep:  # no thread: the console takes the tick itself, if it matters
+            if driving or self.recorder.active is not None:
+                self.rig.advance()  # type: ignore[attr-defined]
+                rt.tick()
+            return
+        if not rt.running:
+            return
+        head = rt.ring.head_seq
+        wait_s = max(0.25, 20 * self.dt)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            latest = rt.ring.latest()
+            if latest is not None and latest.seq > head and latest.motor_voltage_v == 0.0:
+                return
+            time.sleep(self.dt / 4)
+        log.error(
+            "stopping: no tick commanded zero within %.2f s; the drive is zeroed directly, "
+            "so the recording's last row is not that zero",
+            wait_s,
+        )
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -446,6 +490,27 @@ class Console:
             **params.as_dict(),
         )
         return params
+
+    def _start_can_log(self, folder: Path) -> dict[str, Any]:
+        """The raw CAN traffic of a recording, beside RUN.csv (rigs that can capture it)."""
+        traffic = self.rig.traffic
+        if traffic is None:
+            return {"can_log": None}
+        try:
+            traffic.start_capture(folder / CAN_LOG_NAME)
+        except (OSError, ValueError) as exc:
+            log.error("recording %s: no CAN log: %s", folder.name, exc)
+            return {"can_log": None, "can_log_error": str(exc)}
+        return {"can_log": CAN_LOG_NAME, "can_log_error": None}
+
+    def _stop_can_log(self, folder: Path) -> dict[str, Any]:
+        traffic = self.rig.traffic
+        if traffic is None:
+            return {}
+        error = traffic.stop_capture(folder / CAN_LOG_NAME)
+        if error is not None:
+            log.error("recording %s: CAN log stopped early: %s", folder.name, error)
+        return {"can_log_error": error} if error else {}
 
     def sidecar(self) -> dict[str, Any]:
         return {

@@ -15,6 +15,7 @@ from typing import NoReturn
 # Order shown in --help.
 SUBCOMMANDS = (
     "serve",
+    "estop",
     "model",
     "report",
     "simulate",
