@@ -83,8 +83,7 @@ def _console(tmp_path: Path, **rig: object) -> Console:
 
 
 def test_serve_writes_a_rotated_traffic_log(tmp_path: Path) -> None:
-    base = tmp_path / "can" / "traffic.log"
-    base.parent.mkdir()
+    base = tmp_path / "can" / "traffic.log"  # the folder is made by the rig
     console = _console(tmp_path, traffic_log=str(base), traffic_log_max_bytes=4096)
     try:
         for _ in range(300):

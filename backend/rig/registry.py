@@ -8,6 +8,7 @@ reading the list costs nothing.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.registry import Registry
@@ -19,6 +20,14 @@ if TYPE_CHECKING:
 RigFactory = Callable[["Settings"], "Rig"]
 
 RIGS: Registry[RigFactory] = Registry("rig")
+
+
+def _traffic_log(settings: Settings) -> Path | None:
+    """``rig.traffic_log`` with its folder made (relative paths: from the working directory)."""
+    path = settings.rig.traffic_log
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 def _status_timeout_s(settings: Settings, status_period_s: float | None) -> float:
@@ -39,7 +48,7 @@ def _simulated(settings: Settings) -> Rig:
     config = CanRigConfig(
         measurement_timeout_s=(rs.stale_periods + 0.5) * period,
         status_timeout_s=_status_timeout_s(settings, status_period),
-        log_path=rs.traffic_log,
+        log_path=_traffic_log(settings),
         log_max_bytes=rs.traffic_log_max_bytes,
     )
     return SimulatedRig(lockstep=True, drive_config=drive, rig_config=config)
@@ -59,7 +68,7 @@ def _can(settings: Settings) -> Rig:
             bitrate=rs.can_bitrate,
             measurement_timeout_s=(rs.stale_periods + 0.5) * period,
             status_timeout_s=_status_timeout_s(settings, codec.cycle_time_s(FrameName.STATUS)),
-            log_path=rs.traffic_log,
+            log_path=_traffic_log(settings),
             log_max_bytes=rs.traffic_log_max_bytes,
             bus_kwargs=dict(rs.can_options),
         ),
