@@ -49,6 +49,7 @@ ERROR_WHEN = {
     415: "state changes need a JSON body",
     422: "a value out of range or of the wrong type; nothing changed",
     503: "the control loop did not answer in time",
+    507: "a write to the data directory failed (e.g. disk full): what is on disk is said",
 }
 
 
@@ -191,7 +192,7 @@ class SimFaultBody(Body):
         "drive_fault",
     ] = Field(examples=["nan_value"])
     frames: list[Literal["DriveMeasurement", "DriveStatus"]] = Field(
-        default_factory=lambda: ["DriveMeasurement"]
+        default_factory=lambda: ["DriveMeasurement"]  # type: ignore[arg-type]  # a Literal list
     )
     count: int | None = Field(
         None, ge=1, le=100000, description="frames affected; null: until cleared"
