@@ -360,7 +360,7 @@ class DriveChecker:
 
     def _rule_command_checks(self) -> None:
         findings = []
-        cases = (
+        cases: tuple[tuple[str, DriveFaultFlag, dict[str, bool], float], ...] = (
             ("bad CRC", DriveFaultFlag.COMMAND_CHECKSUM, {"corrupt_crc": True}, BAD_VOLTAGE_V),
             (
                 "repeated counter",
@@ -396,9 +396,10 @@ class DriveChecker:
         self._verdict("command_checks", ok_all, "; ".join(findings))
 
     # ---- rules judged on everything received
-    def _drive_frames(self) -> list[Received]:
+    def _drive_frames(self) -> list[tuple[int, Decoded]]:
+        """(receipt time, decoded frame) of every drive frame received."""
         return [
-            r
+            (r.time_ns, r.decoded)
             for r in self.all.frames
             if r.decoded is not None and r.decoded.name in (FrameName.MEASUREMENT, FrameName.STATUS)
         ]
@@ -425,7 +426,7 @@ class DriveChecker:
     def _rule_cycle(self) -> None:
         details, ok = [], True
         for name, periods in ((FrameName.MEASUREMENT, 1), (FrameName.STATUS, 10)):
-            times = [r.time_ns for r in self._drive_frames() if r.decoded.name is name]
+            times = [t for t, d in self._drive_frames() if d.name is name]
             if len(times) < 5:
                 ok = False
                 details.append(f"{name.value}: {len(times)} frames")
@@ -442,7 +443,7 @@ class DriveChecker:
 
     def _rule_crc(self) -> None:
         frames = self._drive_frames()
-        bad = [r for r in frames if not r.decoded.crc_ok]
+        bad = [d for _, d in frames if not d.crc_ok]
         self._verdict(
             "crc",
             bool(frames) and not bad,
@@ -453,7 +454,7 @@ class DriveChecker:
         faults = 0
         total = 0
         for name in (FrameName.MEASUREMENT, FrameName.STATUS):
-            counters = [r.decoded.counter for r in self._drive_frames() if r.decoded.name is name]
+            counters = [d.counter for _, d in self._drive_frames() if d.name is name]
             total += max(0, len(counters) - 1)
             faults += sum(
                 1 for a, b in itertools.pairwise(counters) if (b - a) % COUNTER_MODULO != 1
@@ -463,13 +464,17 @@ class DriveChecker:
         )
 
     def _rule_range(self) -> None:
-        angle = self.codec.message(FrameName.MEASUREMENT).get_signal_by_name("HandlebarAngle")
-        current = self.codec.message(FrameName.MEASUREMENT).get_signal_by_name("MotorCurrent")
+        def limits(signal_name: str) -> tuple[float, float]:
+            signal = self.codec.message(FrameName.MEASUREMENT).get_signal_by_name(signal_name)
+            assert signal.minimum is not None and signal.maximum is not None  # the DBC gives both
+            return float(signal.minimum), float(signal.maximum)
+
+        angle, current = limits("HandlebarAngle"), limits("MotorCurrent")
         out = 0
         ms = self.all.measurements()
         for m in ms:
-            inside = (angle.minimum <= m.angle_rad <= angle.maximum) and (
-                current.minimum <= m.current_a <= current.maximum
+            inside = (angle[0] <= m.angle_rad <= angle[1]) and (
+                current[0] <= m.current_a <= current[1]
             )  # NaN compares False: non-finite and SNA are outside too
             out += not inside
         self._verdict(

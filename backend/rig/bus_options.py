@@ -74,11 +74,11 @@ def interfaces() -> tuple[str, ...]:
 def _declared_type(annotation: Any, default: Any) -> type | None:
     for candidate in (annotation, type(default) if default not in (None, inspect._empty) else None):
         if candidate in (bool, int, float, str):
-            return candidate  # type: ignore[no-any-return]
+            return candidate
         origin = typing.get_args(candidate)
         simple = [t for t in origin if t in (bool, int, float, str)]
         if len(simple) == 1:
-            return simple[0]  # type: ignore[no-any-return]
+            return simple[0]
     return None
 
 
