@@ -396,9 +396,10 @@ class DriveChecker:
         self._verdict("command_checks", ok_all, "; ".join(findings))
 
     # ---- rules judged on everything received
-    def _drive_frames(self) -> list[Received]:
+    def _drive_frames(self) -> list[tuple[int, Decoded]]:
+        """(receipt time, decoded frame) of every drive frame received."""
         return [
-            r
+            (r.time_ns, r.decoded)
             for r in self.all.frames
             if r.decoded is not None and r.decoded.name in (FrameName.MEASUREMENT, FrameName.STATUS)
         ]
@@ -425,7 +426,7 @@ class DriveChecker:
     def _rule_cycle(self) -> None:
         details, ok = [], True
         for name, periods in ((FrameName.MEASUREMENT, 1), (FrameName.STATUS, 10)):
-            times = [r.time_ns for r in self._drive_frames() if _named(r, name)]
+            times = [t for t, d in self._drive_frames() if d.name is name]
             if len(times) < 5:
                 ok = False
                 details.append(f"{name.value}: {len(times)} frames")
@@ -442,7 +443,7 @@ class DriveChecker:
 
     def _rule_crc(self) -> None:
         frames = self._drive_frames()
-        bad = [r for r in frames if r.decoded is not None and not r.decoded.crc_ok]
+        bad = [d for _, d in frames if not d.crc_ok]
         self._verdict(
             "crc",
             bool(frames) and not bad,
@@ -453,9 +454,7 @@ class DriveChecker:
         faults = 0
         total = 0
         for name in (FrameName.MEASUREMENT, FrameName.STATUS):
-            counters = [
-                r.decoded.counter for r in self._drive_frames() if r.decoded and _named(r, name)
-            ]
+            counters = [d.counter for _, d in self._drive_frames() if d.name is name]
             total += max(0, len(counters) - 1)
             faults += sum(
                 1 for a, b in itertools.pairwise(counters) if (b - a) % COUNTER_MODULO != 1
@@ -465,15 +464,17 @@ class DriveChecker:
         )
 
     def _rule_range(self) -> None:
-        angle = self.codec.message(FrameName.MEASUREMENT).get_signal_by_name("HandlebarAngle")
-        current = self.codec.message(FrameName.MEASUREMENT).get_signal_by_name("MotorCurrent")
-        angle_lo, angle_hi = _signal_range(angle.minimum, angle.maximum)
-        current_lo, current_hi = _signal_range(current.minimum, current.maximum)
+        def limits(signal_name: str) -> tuple[float, float]:
+            signal = self.codec.message(FrameName.MEASUREMENT).get_signal_by_name(signal_name)
+            assert signal.minimum is not None and signal.maximum is not None  # the DBC gives both
+            return float(signal.minimum), float(signal.maximum)
+
+        angle, current = limits("HandlebarAngle"), limits("MotorCurrent")
         out = 0
         ms = self.all.measurements()
         for m in ms:
-            inside = (angle_lo <= m.angle_rad <= angle_hi) and (
-                current_lo <= m.current_a <= current_hi
+            inside = (angle[0] <= m.angle_rad <= angle[1]) and (
+                current[0] <= m.current_a <= current[1]
             )  # NaN compares False: non-finite and SNA are outside too
             out += not inside
         self._verdict(
@@ -481,18 +482,6 @@ class DriveChecker:
             bool(ms) and out == 0,
             f"{out} of {len(ms)} measurements non-finite, SNA or outside the DBC range",
         )
-
-
-def _named(r: Received, name: FrameName) -> bool:
-    return r.decoded is not None and r.decoded.name is name
-
-
-def _signal_range(minimum: float | None, maximum: float | None) -> tuple[float, float]:
-    """A DBC signal's [minimum, maximum]; an unset bound does not limit."""
-    return (
-        -math.inf if minimum is None else float(minimum),
-        math.inf if maximum is None else float(maximum),
-    )
 
 
 def format_verdicts(verdicts: list[Verdict]) -> str:
