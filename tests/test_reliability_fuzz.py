@@ -786,7 +786,7 @@ def test_schemathesis_available_or_skip_reason():
 
 
 if schemathesis is not None:
-    from schemathesis.checks import not_a_server_error
+    from hypothesis import stateful as hyp_stateful
 
     # Loaded eagerly: schemathesis.pytest.from_fixture fails on pytest 9 ('Function' object
     # has no attribute '_nodeid', schemathesis 4.32), so the app is built at import.
@@ -803,10 +803,42 @@ if schemathesis is not None:
             )
         return _ST_WORLD
 
+    @schemathesis.check
+    def no_schema_drift(ctx, response, case):  # type: ignore[no-untyped-def]
+        """Data the schema calls valid is never refused by the request validation itself.
+
+        A 422 with a field list (``errors``) comes from FastAPI's validation of the request:
+        on schema-valid data that is drift between the documented schema and the code (a
+        range, a type, an empty list the code refuses). A 422 without one is a refusal by
+        the console's own checks (unstable gains, chirps that do not sweep upward, an
+        observer that cannot be designed): documented, and beyond what a schema can say.
+        """
+        meta = case.meta
+        if meta is None or not meta.generation.mode.is_positive:
+            return None
+        if response.status_code == 422:
+            body = response.json()
+            if body.get("errors"):
+                raise AssertionError(f"schema-valid data refused by validation: {body}")
+        return None
+
     _st_schema = schemathesis.openapi.from_asgi("/openapi.json", _st_world().app)
-    # bounded run time: hypothesis generation (positive and negative) with the schema's
-    # examples; the coverage phase (every boundary of every field) alone takes minutes here
-    _st_schema.config.phases.update(phases=["examples", "fuzzing"])
+    # every phase; the example budget below keeps the file near a minute
+    _st_schema.config.phases.update(phases=["examples", "coverage", "fuzzing", "stateful"])
+    _st_schema.config.headers = {"Authorization": f"Bearer {TOKEN}"}
+    # the console's own semantic refusals (422 without a field list) are accepted here and
+    # checked by no_schema_drift instead
+    _st_schema.config.checks.update(
+        included_check_names=None,
+    )
+    _st_schema.config.checks.positive_data_acceptance.expected_statuses = [
+        "2xx",
+        "401",
+        "403",
+        "404",
+        "409",
+        "422",
+    ]
 
     @pytest.fixture(scope="module", autouse=True)
     def _close_st_world():
@@ -814,21 +846,44 @@ if schemathesis is not None:
         if _ST_WORLD is not None:
             _ST_WORLD.close()
 
-    @_st_schema.parametrize()
-    @settings(max_examples=10, deadline=None, suppress_health_check=list(HealthCheck))
-    @pytest.mark.filterwarnings("ignore::RuntimeWarning")
-    def test_schemathesis_no_5xx_and_rejected_requests_change_nothing(case):
-        world = _st_world()
-        before = world.snapshot()
-        try:
-            response = case.call(headers={"Authorization": f"Bearer {TOKEN}"}, app=world.app)
-        except Exception as exc:
-            if known_defect(case.method.upper(), case.path, type(exc).__name__):
-                world.settle()
-                return
-            raise
+    def _call_and_check(world: World, case: Any) -> Any:
+        before = world.cached or world.snapshot()
+        response = case.call(headers={"Authorization": f"Bearer {TOKEN}"}, app=world.app)
         if 400 <= response.status_code < 500:
-            assert world.snapshot() == before, f"{response.status_code} changed state"
+            after = world.snapshot()
+            assert after == before, f"{response.status_code} changed state"
+            world.cached = after
         else:
             world.settle()
-        case.validate_response(response, checks=[not_a_server_error])
+        # every check schemathesis has (status codes, content types, response schemas and
+        # headers, Allow on 405, negative data refused, ...) plus no_schema_drift
+        case.validate_response(response)
+        return response
+
+    @_st_schema.parametrize()
+    @settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
+    @pytest.mark.filterwarnings("ignore::RuntimeWarning")
+    def test_schemathesis_no_5xx_and_rejected_requests_change_nothing(case):
+        _call_and_check(_st_world(), case)
+
+    _StMachine = _st_schema.as_state_machine()
+
+    class _CheckedMachine(_StMachine):  # type: ignore[misc, valid-type]
+        def call(self, case, **kwargs):  # type: ignore[no-untyped-def]
+            return _call_and_check(_st_world(), case)
+
+        def validate_response(self, response, case, **kwargs):  # type: ignore[no-untyped-def]
+            pass  # checked in call()
+
+    @pytest.mark.filterwarnings("ignore::RuntimeWarning")
+    def test_schemathesis_stateful_sequences():
+        """Sequences of calls linked by their responses (ids from one call in the next)."""
+        hyp_stateful.run_state_machine_as_test(
+            _CheckedMachine,
+            settings=settings(
+                max_examples=4,
+                stateful_step_count=5,
+                deadline=None,
+                suppress_health_check=list(HealthCheck),
+            ),
+        )

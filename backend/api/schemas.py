@@ -2,15 +2,29 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal, get_type_hints
+from typing import Annotated, Any, Literal, get_type_hints
 
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model
 
 from backend.control.telemetry import TelemetrySample
 
 
+def _integral(value: Any) -> Any:
+    # JSON Schema's "integer" includes 3.0; strict validation alone would refuse it
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+def json_int(ge: int, le: int) -> Any:
+    """An int field of a strict body that takes 3.0 as 3 (bounds first: pydantic documents
+    them as minimum/maximum only in this order)."""
+    return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_integral)]
+
+
 class Body(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: JSON false is not 0.0 and "1" is not 1 (the schema says number, so must we)
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class View(BaseModel):
@@ -189,12 +203,12 @@ class SimFaultBody(Body):
         "drive_fault",
     ] = Field(examples=["nan_value"])
     frames: list[Literal["DriveMeasurement", "DriveStatus"]] = Field(
-        default_factory=lambda: ["DriveMeasurement"]
+        default_factory=lambda: ["DriveMeasurement"], min_length=1
     )
-    count: int | None = Field(
-        None, ge=1, le=100000, description="frames affected; null: until cleared"
+    count: json_int(1, 100000) | None = Field(  # type: ignore[valid-type]
+        None, description="frames affected; null: until cleared"
     )
-    delay_periods: int = Field(5, ge=1, le=1000)
+    delay_periods: json_int(1, 1000) = 5  # type: ignore[valid-type]
 
 
 # ---------------------------------------------------------------------- response views

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter
-from fastapi.responses import FileResponse
+from fastapi.responses import StreamingResponse
 
 from backend.api import schemas as sc
 from backend.api.deps import AUTH, ConsoleDep
+from backend.console import ConsoleError
 
 router = APIRouter(tags=["recordings"])
 
@@ -43,29 +47,70 @@ def stop_recording(console: ConsoleDep) -> dict[str, Any]:
 
 @router.get(
     "/api/recordings/{recording_id}/run.csv",
-    response_class=FileResponse,
+    response_class=StreamingResponse,
     responses={
         200: {"content": {"text/csv": {"schema": {"type": "string"}}}},
         **sc.error_responses(404),
     },
 )
-def download_csv(console: ConsoleDep, recording_id: str) -> FileResponse:
-    """The recording in the RUN.csv interchange format."""
+def download_csv(console: ConsoleDep, recording_id: str) -> StreamingResponse:
+    """The recording in the RUN.csv interchange format (of a running recording: the rows
+    complete when asked)."""
     info = console.recorder.get(recording_id)
-    return FileResponse(info.csv_path, media_type="text/csv", filename=f"{recording_id}.csv")
+    return file_snapshot(info.csv_path, "text/csv", f"{recording_id}.csv", whole_lines=True)
 
 
 @router.get(
     "/api/recordings/{recording_id}/sidecar.json",
-    response_class=FileResponse,
+    response_class=StreamingResponse,
     responses={
         200: {"content": {"application/json": {"schema": {"type": "object"}}}},
         **sc.error_responses(404),
     },
 )
-def download_sidecar(console: ConsoleDep, recording_id: str) -> FileResponse:
+def download_sidecar(console: ConsoleDep, recording_id: str) -> StreamingResponse:
     """The recording's JSON sidecar (config, rig constants, parameters, version)."""
     info = console.recorder.get(recording_id)
-    return FileResponse(
-        info.sidecar_path, media_type="application/json", filename=f"{recording_id}.json"
+    return file_snapshot(info.sidecar_path, "application/json", f"{recording_id}.json")
+
+
+CHUNK_BYTES = 256 * 1024
+
+
+def file_snapshot(
+    path: Path, media_type: str, filename: str, *, whole_lines: bool = False
+) -> StreamingResponse:
+    """The file as it is now: its size taken once (a recording still being written grows
+    while it is sent; a FileResponse then sends more than its Content-Length, a 500), cut
+    after the last complete line with ``whole_lines``."""
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed by the with below
+    except FileNotFoundError:
+        raise ConsoleError("not_found", f"{path.name} does not exist (yet)", 404) from None
+    with f:
+        size = os.fstat(f.fileno()).st_size
+        if whole_lines and size:
+            tail_start = max(0, size - CHUNK_BYTES)
+            f.seek(tail_start)
+            tail = f.read(size - tail_start)
+            cut = tail.rfind(b"\n")
+            size = tail_start + cut + 1 if cut >= 0 else tail_start
+
+    def chunks() -> Iterator[bytes]:
+        with open(path, "rb") as f:
+            left = size
+            while left > 0:
+                data = f.read(min(CHUNK_BYTES, left))
+                if not data:
+                    break
+                left -= len(data)
+                yield data
+
+    return StreamingResponse(
+        chunks(),
+        media_type=media_type,
+        headers={
+            "Content-Length": str(size),
+            "Content-Disposition": f'attachment; filename="{filename}"',
+        },
     )
