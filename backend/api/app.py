@@ -72,9 +72,9 @@ async def _http_error(request: Request, exc: Exception) -> JSONResponse:
 
 def _allowed_methods(request: Request) -> list[str]:
     methods: set[str] = set()
-    for route in request.app.router.routes:
-        if isinstance(route, APIRoute) and route.path_regex.match(request.url.path):
-            methods |= route.methods
+    for path_regex, route_methods in request.app.state.route_methods:
+        if path_regex.match(request.url.path):
+            methods |= route_methods
     return sorted(methods)
 
 
@@ -194,6 +194,13 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
     app.add_exception_handler(RequestValidationError, _validation_error)
     for router in ROUTERS:
         app.include_router(router)
+    # (path pattern, methods) of every route, for the Allow of a 405
+    app.state.route_methods = [
+        (route.path_regex, set(route.methods))
+        for router in ROUTERS
+        for route in router.routes
+        if isinstance(route, APIRoute)
+    ]
     app.openapi = lambda: _openapi(app, console)  # type: ignore[method-assign]
 
     # the dashboard and the API page

@@ -4,8 +4,9 @@ uvicorn accepts every connection and waits for a request line for as long as the
 20 000 idle or trickling connections (slowloris) used up the file descriptors. Here:
 
 * at most ``max_connections`` open; at the cap the oldest connection that has not started a
-  request is closed to make room (an idle flood cannot lock out the operator), and if every
-  one is busy the new connection is closed at once;
+  request is closed to make room (an idle flood cannot lock out the operator: a new
+  connection is the youngest, its request is read before it could be the oldest), and if
+  every one is busy the new connection is closed at once;
 * a request line and headers must be complete within ``header_timeout_s`` of the connection
   opening (or of the previous response on a kept-alive connection);
 * :func:`raise_fd_limit` lifts ``RLIMIT_NOFILE`` soft → hard at start and
@@ -18,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import resource
+from collections import OrderedDict
 from typing import Any, ClassVar
 
 from uvicorn.protocols.http.h11_impl import H11Protocol
@@ -52,6 +54,8 @@ class GuardedH11Protocol(H11Protocol):
     max_connections: ClassVar[int] = 1024
     header_timeout_s: ClassVar[float] = 5.0
     stats: ClassVar[dict[str, int]] = {}
+    # connections waiting for a request, oldest first (set by guarded_protocol, per server)
+    idle: ClassVar[OrderedDict[GuardedH11Protocol, None]] = OrderedDict()
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -70,30 +74,16 @@ class GuardedH11Protocol(H11Protocol):
         self._arm_header_deadline()
 
     def _evict_idle(self) -> bool:
-        oldest: GuardedH11Protocol | None = None
-        for conn in self.connections:
-            if isinstance(conn, GuardedH11Protocol) and conn._awaiting_request():
-                oldest = conn
-                break  # a set has no order; any idle one will do, they all wait for nothing
-        if oldest is None:
+        if not self.idle:
             return False
+        oldest, _ = self.idle.popitem(last=False)
         self.stats["evicted"] = self.stats.get("evicted", 0) + 1
         oldest._close_idle()
         return True
 
-    def _awaiting_request(self) -> bool:
-        """No request started since the deadline was armed (idle or headers still coming)."""
-        return (
-            self.transport is not None
-            and self._header_timer is not None
-            and self.cycle is self._waiting_since_cycle
-        )
-
     def _close_idle(self) -> None:
         self.connections.discard(self)  # counted out now, not when the loop gets to it
-        if self._header_timer is not None:
-            self._header_timer.cancel()
-            self._header_timer = None
+        self._disarm()
         self.transport.abort()
 
     # -- the header deadline
@@ -102,9 +92,18 @@ class GuardedH11Protocol(H11Protocol):
         if self._header_timer is not None:
             self._header_timer.cancel()
         self._header_timer = self.loop.call_later(self.header_timeout_s, self._header_deadline)
+        self.idle[self] = None
+        self.idle.move_to_end(self)
+
+    def _disarm(self) -> None:
+        if self._header_timer is not None:
+            self._header_timer.cancel()
+            self._header_timer = None
+        self.idle.pop(self, None)
 
     def _header_deadline(self) -> None:
         self._header_timer = None
+        self.idle.pop(self, None)
         if self.cycle is self._waiting_since_cycle and self.transport is not None:
             self.stats["header_timeouts"] = self.stats.get("header_timeouts", 0) + 1
             self.connections.discard(self)
@@ -117,22 +116,18 @@ class GuardedH11Protocol(H11Protocol):
         started = self.cycle is not self._waiting_since_cycle
         upgraded = self.transport.get_protocol() is not self  # now a WebSocket
         if self._header_timer is not None and (started or upgraded):
-            self._header_timer.cancel()
-            self._header_timer = None
+            self._disarm()
 
     def on_response_complete(self) -> None:
         # armed against the finished cycle first: a pipelined request that the parent starts
         # right away is a new cycle, so it cancels nothing and is not timed out
         self._arm_header_deadline()
         super().on_response_complete()
-        if self.transport.is_closing() and self._header_timer is not None:
-            self._header_timer.cancel()
-            self._header_timer = None
+        if self.transport.is_closing():
+            self._disarm()
 
     def connection_lost(self, exc: Exception | None) -> None:
-        if self._header_timer is not None:
-            self._header_timer.cancel()
-            self._header_timer = None
+        self._disarm()
         if self._refused:
             return
         super().connection_lost(exc)
@@ -147,5 +142,6 @@ def guarded_protocol(max_connections: int, header_timeout_s: float) -> type[H11P
             "max_connections": max_connections,
             "header_timeout_s": header_timeout_s,
             "stats": {"refused": 0, "evicted": 0, "header_timeouts": 0},
+            "idle": OrderedDict(),
         },
     )

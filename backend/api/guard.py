@@ -120,7 +120,9 @@ class RequestGuard:
             if kind == "websocket":
                 await send({"type": "websocket.close", "code": 1008, "reason": r.code})
             else:
-                await _json(send, r.status, {"code": r.code, "message": str(r)})
+                # a refused body is never read: the connection goes, not its bytes through h11
+                close = r.status in (400, 408, 413) or _declares_body(headers)
+                await _json(send, r.status, {"code": r.code, "message": str(r)}, close=close)
 
     # ------------------------------------------------------------------ checks
     def _same_origin(self, scope: Scope, origin: str, host: str) -> bool:
@@ -144,10 +146,7 @@ class RequestGuard:
         if site is not None and site not in (b"same-origin", b"none") and not listed:
             raise Refusal(403, "cross_site", f"cross-site request refused ({site.decode()})")
         ctype = headers.get(b"content-type", b"").split(b";", 1)[0].strip().lower()
-        has_body = b"transfer-encoding" in headers or headers.get(b"content-length", b"0") not in (
-            b"0",
-            b"",
-        )
+        has_body = _declares_body(headers)
         if ctype and ctype != b"application/json":
             raise Refusal(415, "json_required", "state changes take application/json bodies")
         if has_body and not ctype:
@@ -226,6 +225,13 @@ class RequestGuard:
                 return b"".join(chunks)
 
 
+def _declares_body(headers: dict[bytes, bytes]) -> bool:
+    return b"transfer-encoding" in headers or headers.get(b"content-length", b"0") not in (
+        b"0",
+        b"",
+    )
+
+
 def _headers(scope: Scope) -> dict[bytes, bytes]:
     out: dict[bytes, bytes] = {}
     for k, v in scope.get("headers", ()):
@@ -244,17 +250,14 @@ def _with_security_headers(send: Send) -> Send:
     return wrapped
 
 
-async def _json(send: Send, status: int, body: dict[str, Any]) -> None:
+async def _json(send: Send, status: int, body: dict[str, Any], close: bool = False) -> None:
     payload = json.dumps(body).encode()
-    await send(
-        {
-            "type": "http.response.start",
-            "status": status,
-            "headers": [
-                (b"content-type", b"application/json"),
-                (b"content-length", str(len(payload)).encode()),
-                (b"cache-control", b"no-store"),
-            ],
-        }
-    )
+    headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(payload)).encode()),
+        (b"cache-control", b"no-store"),
+    ]
+    if close:
+        headers.append((b"connection", b"close"))
+    await send({"type": "http.response.start", "status": status, "headers": headers})
     await send({"type": "http.response.body", "body": payload})

@@ -61,6 +61,7 @@ class StreamHub:
         max_clients: int,
         period_s: float = STREAM_PERIOD_S,
         status_every: int = STATUS_EVERY,
+        autostart: bool = True,
     ) -> None:
         self._ring = ring
         self._status_view = status_view
@@ -73,6 +74,7 @@ class StreamHub:
         self.batches = 0
         self._last_seq = ring.head_seq
         self._task: asyncio.Task[None] | None = None
+        self._autostart = autostart  # False: the caller runs publish_once (tests)
 
     # ------------------------------------------------------------------ clients
     def join(self, ws: WebSocket, decimation: int, since: int | None) -> StreamClient | None:
@@ -95,7 +97,7 @@ class StreamHub:
             if frags or read.gap:
                 client.queue.put_nowait(_samples_message(frags, read.gap, self._last_seq))
         self.clients.add(client)
-        if self._task is None or self._task.done():
+        if self._autostart and (self._task is None or self._task.done()):
             self._task = asyncio.get_running_loop().create_task(self._run(), name="stream-hub")
         return client
 

@@ -1,0 +1,246 @@
+"""Safety of the person at the handlebar, against the real ``countersteer serve`` process (issue
+11): the e-stop gets through every load, SIGTERM stops the motor before anything else, requests
+never stall the loop, the connection limits hold. The loads of bench/bench_safety.py at reduced
+scale, on 127.0.0.1 only.
+
+What is asserted are counts: ticks from the request to ESTOP (from the listener's answer and
+the telemetry), modes, faults latched, connections closed. The only time bounds are the ones
+that are the requirement (exit within 3 s of SIGTERM) or loose backstops.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+import socket
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from test_reliability_server import ServedConsole, wait_for
+
+from bench.safety_loads import BigBodies, HalfOpen, RestFlood, StreamClients, estop_once
+
+STABLE_SPEED = {"speed_m_s": 8.0}  # hands-off the virtual bike stays up at 8 m/s (README)
+LOOSE_ROUND_TRIP_S = 2.0  # backstop only; bench/bench_safety.py measures the ≤ 100 ms p99
+
+
+def faults_except_estop(srv: ServedConsole, since_time_s: float) -> list[str]:
+    history = srv.status()["fault_history"]
+    return [f["code"] for f in history if f["code"] != "ESTOP" and f["time_s"] >= since_time_s]
+
+
+def to_run(srv: ServedConsole) -> float:
+    """IDLE → RUN at a stable speed; returns the loop time when RUN began."""
+    st = srv.status()
+    if st["mode"] in ("FAULT", "ESTOP"):
+        assert srv.post("/api/reset").status_code == 200, srv.status()["fault"]
+    assert srv.put("/api/speed", json=STABLE_SPEED).status_code == 200
+    r = srv.post("/api/arm")
+    assert r.status_code == 200, r.text
+    return srv.wait_mode("RUN")["time_s"]
+
+
+def assert_estop_taken(srv: ServedConsole, estop_url: str) -> None:
+    result = estop_once(estop_url)
+    assert result.ok, result
+    assert result.ticks_to_estop is not None and 1 <= result.ticks_to_estop <= 2, result.body
+    assert result.round_trip_s < LOOSE_ROUND_TRIP_S
+    # and the telemetry agrees: the first ESTOP tick, motor command zero
+    after = result.body["requested_after_seq"]
+    # a fresh connection: under a flood the cap closes idle kept-alive ones (ours too)
+    samples = httpx.get(
+        f"{srv.url}/api/telemetry", params={"since": after, "limit": 5}, timeout=10
+    ).json()["samples"]
+    first = next(s for s in samples if s["mode"] == "ESTOP")
+    assert first["seq"] == result.body["estop_seq"] and first["motor_voltage_v"] == 0.0
+    assert all(s["mode"] == "RUN" for s in samples if s["seq"] < first["seq"])
+
+
+@pytest.fixture
+def served_console(tmp_path):
+    started: list[ServedConsole] = []
+
+    def start(**env: str) -> ServedConsole:
+        srv = ServedConsole(tmp_path / f"data{len(started)}", env=env)
+        started.append(srv)
+        return srv
+
+    yield start
+    for srv in started:
+        if srv.proc.poll() is None:
+            srv.kill()
+
+
+def _estop_url(srv: ServedConsole) -> str:
+    url = srv.status()["estop_url"]
+    served = json.loads((srv.data_dir / "serve.json").read_text())
+    assert served["estop_url"] == url and served["pid"] == srv.proc.pid
+    return url
+
+
+# ---------------------------------------------------------------------- 1. e-stop under load
+@pytest.mark.slow
+def test_estop_gets_through_stream_clients(served_console):
+    srv = served_console()
+    url = _estop_url(srv)
+    to_run(srv)
+    load = StreamClients(srv.url, 40)
+    load.start()
+    try:
+        assert load.stats()["receiving"] == 40
+        assert_estop_taken(srv, url)
+    finally:
+        load.stop()
+
+
+@pytest.mark.slow
+def test_estop_gets_through_half_open_connections_and_rest_still_answers(served_console):
+    srv = served_console(COUNTERSTEER_SERVER__MAX_CONNECTIONS="128")
+    url = _estop_url(srv)
+    to_run(srv)
+    load = HalfOpen(srv.url, 1500, trickle_s=0.0)
+    load.start()
+    try:
+        assert_estop_taken(srv, url)
+        # beyond the cap the oldest idle connection makes room: the API still answers
+        assert httpx.get(f"{srv.url}/healthz", timeout=10).status_code == 200
+        assert load.stats()["closed_by_server"] >= 1500 - 128
+    finally:
+        load.stop()
+
+
+@pytest.mark.slow
+def test_estop_gets_through_a_rest_flood(served_console):
+    srv = served_console()
+    url = _estop_url(srv)
+    to_run(srv)
+    load = RestFlood(srv.url, 8)
+    load.start()
+    try:
+        assert_estop_taken(srv, url)
+    finally:
+        load.stop()
+    assert load.stats()["errors"] == 0
+
+
+@pytest.mark.slow
+def test_big_bodies_are_refused_unread_and_latch_no_fault(served_console):
+    """Issue 11 item 4: 10 MB bodies (no token, then with it) are 401/413 before a byte of
+    them is parsed; the loop keeps running in RUN with no fault, and the e-stop gets through."""
+    srv = served_console(COUNTERSTEER_SERVER__TOKEN="tok")
+    srv.client.headers["Authorization"] = "Bearer tok"
+    url = _estop_url(srv)
+    t_run = to_run(srv)
+    seq0 = srv.status()["seq"]
+    anonymous = BigBodies(srv.url, period_s=0.0)
+    authorized = BigBodies(srv.url, period_s=0.0, token="tok")
+    answers = [anonymous.post_one() for _ in range(3)] + [authorized.post_one() for _ in range(3)]
+    assert answers == ["401"] * 3 + ["413"] * 3, answers
+    st = srv.status()
+    assert st["mode"] == "RUN" and st["seq"] > seq0
+    assert faults_except_estop(srv, t_run) == []
+    assert_estop_taken(srv, url)
+
+
+# ---------------------------------------------------------------------- 3. SIGTERM
+def _trickled_put(srv: ServedConsole) -> socket.socket:
+    """A PUT whose body never finishes (the request that kept uvicorn waiting 38 s)."""
+    s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
+    s.sendall(
+        b"PUT /api/gains HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+        b'Content-Length: 60000\r\n\r\n{"kp": '
+    )
+    return s
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_motor_first_and_exits_within_3_s(served_console):
+    srv = served_console(COUNTERSTEER_SERVER__BODY_TIMEOUT_S="60")  # the body would wait long
+    to_run(srv)
+    rec = srv.post("/api/recordings/start", json={"name": "sigterm"}).json()
+    stream = StreamClients(srv.url, 3)
+    stream.start()
+    trickle = _trickled_put(srv)
+    wait_for(lambda: srv.get("/api/recordings").json()["recordings"][-1]["rows"] > 20)
+    assert srv.status()["mode"] == "RUN"
+    try:
+        t0 = time.monotonic()
+        srv.proc.send_signal(signal.SIGTERM)
+        srv.proc.wait(10)
+        exit_s = time.monotonic() - t0
+    finally:
+        trickle.close()
+        stream.stop()
+    out = srv.output()
+    assert exit_s <= 3.0, (exit_s, out)
+    # the e-stop was latched within a period of the signal, before uvicorn's shutdown began
+    line = next(ln for ln in out.splitlines() if ln.startswith("SIGTERM: e-stop latched"))
+    at, after = (int(w) for w in line.replace(")", " ").split() if w.isdigit())
+    assert 1 <= at - after <= 2, line
+    assert out.index("SIGTERM: e-stop latched") < out.index("Shutting down")
+    # the recording: RUN until the signal, then ESTOP at 0 V to its last row
+    csv = (srv.data_dir / "recordings" / rec["recording_id"] / "RUN.csv").read_text()
+    header, *rows = [r.split(",") for r in csv.strip().splitlines()]
+    mode, volts, seq = header.index("mode"), header.index("motor_voltage_v"), header.index("seq")
+    last = rows[-1]
+    assert last[mode] == "ESTOP" and float(last[volts]) == 0.0
+    assert all(r[mode] == "RUN" for r in rows if int(r[seq]) <= after)
+    assert all(float(r[volts]) == 0.0 for r in rows if int(r[seq]) >= at)
+    assert not (srv.data_dir / "serve.json").exists()
+
+
+# ---------------------------------------------------------------------- 4. connection limits
+@pytest.mark.slow
+def test_a_request_that_never_finishes_its_headers_is_closed(served_console):
+    srv = served_console(COUNTERSTEER_SERVER__HEADER_TIMEOUT_S="0.5")
+    s = socket.create_connection(("127.0.0.1", srv.port), timeout=20)
+    s.sendall(b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # and never the blank line
+    try:
+        assert s.recv(4096) == b""  # closed by the server, not by our 20 s timeout
+    finally:
+        s.close()
+    assert srv.get("/healthz").status_code == 200
+
+
+@pytest.mark.slow
+def test_idle_connections_beyond_the_cap_make_room_for_real_requests(served_console):
+    srv = served_console(COUNTERSTEER_SERVER__MAX_CONNECTIONS="32")
+    idle = [socket.create_connection(("127.0.0.1", srv.port), timeout=5) for _ in range(100)]
+    try:
+        for _ in range(5):
+            assert httpx.get(f"{srv.url}/api/status", timeout=10).status_code == 200
+        closed = 0
+        for s in idle:
+            s.settimeout(5)
+            with contextlib.suppress(TimeoutError):
+                closed += s.recv(1) == b""
+        assert closed >= 100 - 32
+    finally:
+        for s in idle:
+            s.close()
+
+
+# ---------------------------------------------------------------------- the CLI
+@pytest.mark.slow
+def test_countersteer_estop_stops_a_running_console(served_console, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    srv = served_console()
+    to_run(srv)
+    env = {**os.environ, "COUNTERSTEER_PATHS__DATA_DIR": str(srv.data_dir)}
+    done = subprocess.run(
+        [sys.executable, "-m", "backend", "estop"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.startswith("stopped: http://127.0.0.1:")
+    assert srv.status()["mode"] == "ESTOP"
