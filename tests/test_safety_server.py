@@ -59,6 +59,36 @@ def assert_estop_taken(srv: ServedConsole, estop_url: str) -> None:
     assert all(s["mode"] == "RUN" for s in samples if s["seq"] < first["seq"])
 
 
+SHARED_TOKEN = "tok"
+SHARED_ENV = {
+    "COUNTERSTEER_SERVER__TOKEN": SHARED_TOKEN,
+    "COUNTERSTEER_SERVER__MAX_CONNECTIONS": "128",
+    "COUNTERSTEER_SERVER__HEADER_TIMEOUT_S": "0.5",
+}
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory):
+    """One console for the load, limit and CLI tests (each brings it back to RUN itself)."""
+    srv = ServedConsole(
+        tmp_path_factory.mktemp("shared") / "data", env=SHARED_ENV, token=SHARED_TOKEN
+    )
+    # no kept-alive connections: the floods here close idle ones, and a pooled one reused
+    # after that is a reset, not an answer
+    srv.client.close()
+    srv.client = httpx.Client(
+        base_url=srv.url,
+        headers=srv.headers,
+        timeout=10.0,
+        limits=httpx.Limits(max_keepalive_connections=0),
+    )
+    try:
+        yield srv
+    finally:
+        if srv.proc.poll() is None:
+            srv.stop()
+
+
 @pytest.fixture
 def served_console(tmp_path):
     started: list[ServedConsole] = []
@@ -83,8 +113,8 @@ def _estop_url(srv: ServedConsole) -> str:
 
 # ---------------------------------------------------------------------- 1. e-stop under load
 @pytest.mark.slow
-def test_estop_gets_through_stream_clients(served_console):
-    srv = served_console()
+def test_estop_gets_through_stream_clients(shared):
+    srv = shared
     url = _estop_url(srv)
     to_run(srv)
     load = StreamClients(srv.url, 40)
@@ -97,8 +127,8 @@ def test_estop_gets_through_stream_clients(served_console):
 
 
 @pytest.mark.slow
-def test_estop_gets_through_half_open_connections_and_rest_still_answers(served_console):
-    srv = served_console(COUNTERSTEER_SERVER__MAX_CONNECTIONS="128")
+def test_estop_gets_through_half_open_connections_and_rest_still_answers(shared):
+    srv = shared
     url = _estop_url(srv)
     to_run(srv)
     load = HalfOpen(srv.url, 1500, trickle_s=0.0)
@@ -113,11 +143,11 @@ def test_estop_gets_through_half_open_connections_and_rest_still_answers(served_
 
 
 @pytest.mark.slow
-def test_estop_gets_through_a_rest_flood(served_console):
-    srv = served_console()
+def test_estop_gets_through_a_rest_flood(shared):
+    srv = shared
     url = _estop_url(srv)
     to_run(srv)
-    load = RestFlood(srv.url, 8)
+    load = RestFlood(srv.url, 8, token=SHARED_TOKEN)
     load.start()
     try:
         assert_estop_taken(srv, url)
@@ -127,16 +157,15 @@ def test_estop_gets_through_a_rest_flood(served_console):
 
 
 @pytest.mark.slow
-def test_big_bodies_are_refused_unread_and_latch_no_fault(served_console):
+def test_big_bodies_are_refused_unread_and_latch_no_fault(shared):
     """Issue 11 item 4: 10 MB bodies (no token, then with it) are 401/413 before a byte of
     them is parsed; the loop keeps running in RUN with no fault, and the e-stop gets through."""
-    srv = served_console(COUNTERSTEER_SERVER__TOKEN="tok")
-    srv.client.headers["Authorization"] = "Bearer tok"
+    srv = shared
     url = _estop_url(srv)
     t_run = to_run(srv)
     seq0 = srv.status()["seq"]
     anonymous = BigBodies(srv.url, period_s=0.0)
-    authorized = BigBodies(srv.url, period_s=0.0, token="tok")
+    authorized = BigBodies(srv.url, period_s=0.0, token=SHARED_TOKEN)
     answers = [anonymous.post_one() for _ in range(3)] + [authorized.post_one() for _ in range(3)]
     assert answers == ["401"] * 3 + ["413"] * 3, answers
     st = srv.status()
@@ -194,8 +223,8 @@ def test_sigterm_stops_the_motor_first_and_exits_within_3_s(served_console):
 
 # ---------------------------------------------------------------------- 4. connection limits
 @pytest.mark.slow
-def test_a_request_that_never_finishes_its_headers_is_closed(served_console):
-    srv = served_console(COUNTERSTEER_SERVER__HEADER_TIMEOUT_S="0.5")
+def test_a_request_that_never_finishes_its_headers_is_closed(shared):
+    srv = shared  # header deadline 0.5 s
     s = socket.create_connection(("127.0.0.1", srv.port), timeout=20)
     s.sendall(b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # and never the blank line
     try:
@@ -206,9 +235,9 @@ def test_a_request_that_never_finishes_its_headers_is_closed(served_console):
 
 
 @pytest.mark.slow
-def test_idle_connections_beyond_the_cap_make_room_for_real_requests(served_console):
-    srv = served_console(COUNTERSTEER_SERVER__MAX_CONNECTIONS="32")
-    idle = [socket.create_connection(("127.0.0.1", srv.port), timeout=5) for _ in range(100)]
+def test_idle_connections_beyond_the_cap_make_room_for_real_requests(shared):
+    srv = shared  # at most 128 connections
+    idle = [socket.create_connection(("127.0.0.1", srv.port), timeout=5) for _ in range(300)]
     try:
         for _ in range(5):
             assert httpx.get(f"{srv.url}/api/status", timeout=10).status_code == 200
@@ -217,7 +246,7 @@ def test_idle_connections_beyond_the_cap_make_room_for_real_requests(served_cons
             s.settimeout(5)
             with contextlib.suppress(TimeoutError):
                 closed += s.recv(1) == b""
-        assert closed >= 100 - 32
+        assert closed >= 300 - 128
     finally:
         for s in idle:
             s.close()
@@ -225,12 +254,12 @@ def test_idle_connections_beyond_the_cap_make_room_for_real_requests(served_cons
 
 # ---------------------------------------------------------------------- the CLI
 @pytest.mark.slow
-def test_countersteer_estop_stops_a_running_console(served_console, tmp_path):
+def test_countersteer_estop_stops_a_running_console(shared):
     import os
     import subprocess
     import sys
 
-    srv = served_console()
+    srv = shared
     to_run(srv)
     env = {**os.environ, "COUNTERSTEER_PATHS__DATA_DIR": str(srv.data_dir)}
     done = subprocess.run(
