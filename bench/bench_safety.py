@@ -1,0 +1,384 @@
+"""The stop paths under load, at full scale (issue 11): does the e-stop get through?
+
+Each load runs against its own ``countersteer serve`` (simulated rig, no viewer, the shipped
+config but the token) from this process and its workers, separately:
+
+* none (the reference run);
+* 200 WebSocket stream clients reading every sample (shipped cap of 64 clients, and raised to
+  256 so all 200 are served);
+* 20 000 half-open connections (slowloris: a partial request, a byte every 2 s, reopened
+  whenever the server closes one), from worker processes;
+* 32 threads flooding REST (status, gains, telemetry, and PUT of the unchanged gains);
+* a 10 MB JSON body every second (alternately without and with the token).
+
+Under each, ``--trials`` times: RUN at 8 m/s (hands-off stable), then ``POST`` to the e-stop
+listener; the round trip (connect to last byte) and the ticks from the request to the first
+ESTOP tick (the listener's answer, checked against the telemetry). Over the whole load: the
+loop's lateness (p99 and worst, from every tick's ``lateness_s``) and the faults latched other
+than the e-stops themselves. Last, SIGTERM during RUN with 20 stream clients, a recording and a
+trickled PUT body open: ticks from the signal to ESTOP and the time to exit.
+
+    .venv/bin/python bench/bench_safety.py [--trials 30] [--seconds 20] [--only NAME ...]
+
+Prints a markdown table and writes bench/results/safety.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.safety_loads import (  # noqa: E402 - after the path
+    BigBodies,
+    HalfOpen,
+    RestFlood,
+    StreamClients,
+    estop_once,
+    raise_own_fd_limit,
+    wait_until,
+)
+
+RESULTS = ROOT / "bench" / "results" / "safety.md"
+TOKEN = "bench-token"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Served:
+    def __init__(self, data_dir: Path, env: dict[str, str] | None = None) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log_path = data_dir.parent / f"{data_dir.name}.log"
+        full = {
+            **os.environ,
+            "COUNTERSTEER_PATHS__DATA_DIR": str(data_dir),
+            "COUNTERSTEER_SERVER__TOKEN": TOKEN,
+            **(env or {}),
+        }
+        self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "backend", "serve", "--port", str(self.port), "--no-viewer"],
+            cwd=ROOT,
+            env=full,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
+        # no kept-alive connections: the floods close idle ones
+        self.api = httpx.Client(
+            base_url=self.url,
+            headers={"Authorization": f"Bearer {TOKEN}"},
+            timeout=20,
+            limits=httpx.Limits(max_keepalive_connections=0),
+        )
+        wait_until(self._healthy, 60, "console started", 0.2)
+        self.estop_url = self.call("GET", "/api/status").json()["estop_url"]
+
+    def _healthy(self) -> bool:
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"serve exited:\n{self.output()}")
+        try:
+            return self.api.get("/healthz", timeout=2).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    def call(self, method: str, path: str, **kw: Any) -> httpx.Response:
+        """With retries: under a flood a connection may be refused or closed."""
+        last: Exception | None = None
+        for _ in range(20):
+            try:
+                return self.api.request(method, path, **kw)
+            except httpx.HTTPError as exc:
+                last = exc
+                time.sleep(0.05)
+        raise RuntimeError(f"{method} {path}: {last}")
+
+    def status(self) -> dict[str, Any]:
+        return self.call("GET", "/api/status").json()
+
+    def to_run(self) -> None:
+        for _ in range(3):
+            st = self.status()
+            if st["mode"] == "RUN":
+                return
+            if st["mode"] in ("FAULT", "ESTOP"):
+                self.call("POST", "/api/reset")
+            elif st["mode"] == "IDLE":
+                self.call("POST", "/api/arm")
+            try:
+                wait_until(lambda: self.status()["mode"] == "RUN", 5, "RUN", 0.02)
+                return
+            except TimeoutError:
+                continue
+        raise RuntimeError(f"cannot reach RUN: {self.status()['fault']}")
+
+    def samples_since(self, seq: int) -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        while True:
+            r = self.call("GET", "/api/telemetry", params={"since": seq, "limit": 10000}).json()
+            out += r["samples"]
+            if not r["samples"] or r["samples"][-1]["seq"] >= r["head_seq"]:
+                return out
+            seq = r["samples"][-1]["seq"]
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self) -> None:
+        self.api.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+
+
+@dataclass
+class Row:
+    load: str
+    detail: str = ""
+    rtt_s: list[float] = field(default_factory=list)
+    ticks: list[int] = field(default_factory=list)
+    failed: int = 0
+    lateness_p99_s: float = float("nan")
+    lateness_max_s: float = float("nan")
+    faults: dict[str, int] = field(default_factory=dict)
+    load_stats: dict[str, Any] = field(default_factory=dict)
+
+
+def quantile(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    s = sorted(values)
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
+
+
+def measure(name: str, make_load: Any, trials: int, seconds: float, env: dict[str, str]) -> Row:
+    row = Row(name)
+    with tempfile.TemporaryDirectory(prefix="bench-safety-") as tmp:
+        srv = Served(Path(tmp) / "data", env)
+        try:
+            srv.call("PUT", "/api/speed", json={"speed_m_s": 8.0})
+            time.sleep(2.0)  # let the start-up transient pass before the window opens
+            st = srv.status()
+            seq0, t0 = st["seq"], st["time_s"]
+            load = make_load(srv.url) if make_load else None
+            if load is not None:
+                load.start()
+            try:
+                end = time.monotonic() + seconds
+                done = 0
+                while done < trials or time.monotonic() < end:
+                    srv.to_run()
+                    time.sleep(0.2)  # some RUN ticks under the load before the stop
+                    res = estop_once(srv.estop_url)
+                    done += 1
+                    if res.ok and res.ticks_to_estop is not None:
+                        row.rtt_s.append(res.round_trip_s)
+                        row.ticks.append(res.ticks_to_estop)
+                    else:
+                        row.failed += 1
+            finally:
+                if load is not None:
+                    row.load_stats = load.stats()
+                    load.stop()
+            samples = srv.samples_since(seq0)
+            late = [s["lateness_s"] for s in samples if s["lateness_s"] is not None]
+            row.lateness_p99_s = quantile(late, 0.99)
+            row.lateness_max_s = max(late) if late else float("nan")
+            for f in srv.status()["fault_history"]:
+                if f["code"] != "ESTOP" and f["time_s"] >= t0:
+                    row.faults[f["code"]] = row.faults.get(f["code"], 0) + 1
+        finally:
+            srv.stop()
+    return row
+
+
+def measure_sigterm(trials: int) -> Row:
+    row = Row("SIGTERM in RUN", "20 streams, a recording, a trickled PUT body open")
+    exits: list[float] = []
+    for _ in range(trials):
+        with tempfile.TemporaryDirectory(prefix="bench-safety-") as tmp:
+            srv = Served(Path(tmp) / "data", {"COUNTERSTEER_SERVER__BODY_TIMEOUT_S": "60"})
+            srv.call("PUT", "/api/speed", json={"speed_m_s": 8.0})
+            time.sleep(1.0)
+            srv.to_run()
+            srv.call("POST", "/api/recordings/start", json={})
+            streams = StreamClients(srv.url, 20)
+            streams.start()
+            trickle = socket.create_connection(("127.0.0.1", srv.port))
+            trickle.sendall(
+                b"PUT /api/gains HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json"
+                b"\r\nContent-Length: 60000\r\nAuthorization: Bearer "
+                + TOKEN.encode()
+                + b"\r\n\r\n{"
+            )
+            time.sleep(0.5)
+            t0 = time.monotonic()
+            srv.proc.send_signal(signal.SIGTERM)
+            srv.proc.wait(10)
+            exits.append(time.monotonic() - t0)
+            trickle.close()
+            streams.stop()
+            out = srv.output()
+            srv.stop()
+            line = next((ln for ln in out.splitlines() if ln.startswith("SIGTERM: e-stop")), "")
+            nums = [int(w) for w in line.replace(")", " ").split() if w.isdigit()]
+            if len(nums) == 2:
+                row.ticks.append(nums[0] - nums[1])
+            else:
+                row.failed += 1
+    row.load_stats = {"exit_s": [round(e, 3) for e in exits]}
+    row.rtt_s = exits  # shown as the "round trip" of this row: signal → process gone
+    return row
+
+
+LOADS: dict[str, tuple[str, Any, dict[str, str]]] = {
+    "none": ("reference run", None, {}),
+    "streams-200": ("200 clients, shipped cap 64", lambda u: StreamClients(u, 200), {}),
+    "streams-200-cap256": (
+        "200 clients, cap raised to 256",
+        lambda u: StreamClients(u, 200),
+        {"COUNTERSTEER_SERVER__MAX_STREAM_CLIENTS": "256"},
+    ),
+    "half-open-20000": ("20 000 slowloris connections", lambda u: HalfOpen(u, 20000), {}),
+    "rest-32": ("32 threads flooding REST", lambda u: RestFlood(u, 32, token=TOKEN), {}),
+    "bodies-10MB": (
+        "10 MB body every second",
+        lambda u: _AlternatingBodies(u),
+        {},
+    ),
+}
+
+
+class _AlternatingBodies:
+    """10 MB every second, alternately as an anonymous client (401) and with the token (413)."""
+
+    def __init__(self, url: str) -> None:
+        self.loads = [BigBodies(url, period_s=2.0), BigBodies(url, period_s=2.0, token=TOKEN)]
+
+    def start(self) -> None:
+        self.loads[0].start()
+        time.sleep(1.0)
+        self.loads[1].start()
+
+    def stop(self) -> None:
+        for load in self.loads:
+            load.stop()
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "anonymous": self.loads[0].stats()["answers"],
+            "token": self.loads[1].stats()["answers"],
+        }
+
+
+def table(rows: list[Row]) -> list[str]:
+    lines = [
+        "| load | detail | e-stops | round trip p50 / p99 / max [ms] | ticks request→ESTOP "
+        "(max) | loop lateness p99 / worst [ms] | faults latched |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ms = [1000 * v for v in r.rtt_s]
+        worst = max(ms, default=float("nan"))
+        ticks = f"{max(r.ticks)} ({dict(sorted(_count(r.ticks).items()))})" if r.ticks else "-"
+        faults = ", ".join(f"{k} ×{v}" for k, v in r.faults.items()) or "none"
+        lines.append(
+            f"| {r.load} | {r.detail} | {len(r.rtt_s)} ok, {r.failed} failed | "
+            f"{quantile(ms, 0.5):.1f} / {quantile(ms, 0.99):.1f} / {worst:.1f} | "
+            f"{ticks} | {1000 * r.lateness_p99_s:.2f} / {1000 * r.lateness_max_s:.1f} | {faults} |"
+        )
+    return lines
+
+
+def _count(values: list[int]) -> dict[int, int]:
+    out: dict[int, int] = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=30, help="e-stops per load (default 30)")
+    ap.add_argument("--seconds", type=float, default=20.0, help="least time under each load")
+    ap.add_argument("--sigterm-trials", type=int, default=3)
+    ap.add_argument("--only", nargs="*", help=f"loads among {', '.join(LOADS)}, sigterm")
+    args = ap.parse_args()
+    raise_own_fd_limit()
+    rows: list[Row] = []
+    for name, (detail, make, env) in LOADS.items():
+        if args.only and name not in args.only:
+            continue
+        print(f"load {name} ...", flush=True)
+        row = measure(name, make, args.trials, args.seconds, env)
+        row.detail = detail
+        rows.append(row)
+        print("\n".join(table([row])[2:]), "\n   ", json.dumps(row.load_stats), flush=True)
+    if not args.only or "sigterm" in args.only:
+        print("SIGTERM ...", flush=True)
+        row = measure_sigterm(args.sigterm_trials)
+        rows.append(row)
+        print("\n".join(table([row])[2:]), "\n   ", json.dumps(row.load_stats), flush=True)
+    ref = next((r for r in rows if r.load == "none"), None)
+    bodies = next((r for r in rows if r.load == "bodies-10MB"), None)
+    load1 = os.getloadavg()[0]
+    out = [
+        "# Safety: the stop paths under load (bench/bench_safety.py)",
+        "",
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {platform.node()}, "
+        f"{os.cpu_count()} cores, Python {platform.python_version()}; 1-min load average "
+        f"{load1:.1f} at the end (the machine is shared: other jobs ran meanwhile). "
+        f"{args.trials} e-stops per load, at least {args.seconds:g} s under each; simulated "
+        "rig at 100 Hz, RUN at 8 m/s. Round trip: connect to the listener's last byte (the "
+        "answer is sent once the loop shows ESTOP). Ticks: from the last tick completed when "
+        "the request arrived to the first ESTOP tick (1 = the next tick). SIGTERM row: round "
+        "trip = signal to process exit, ticks = signal to ESTOP.",
+        "",
+        *table(rows),
+        "",
+    ]
+    if ref and bodies:
+        diff = 1000 * (bodies.lateness_p99_s - ref.lateness_p99_s)
+        out.append(
+            f"Loop p99 lateness with 10 MB bodies minus the reference run: {diff:+.2f} ms "
+            "(issue 11 asks ≤ 1 ms)."
+        )
+        out.append("")
+    out.append("Load details (what the load generators saw):")
+    out.append("")
+    for r in rows:
+        out.append(f"- {r.load}: `{json.dumps(r.load_stats)}`")
+    text = "\n".join(out) + "\n"
+    print(text)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
