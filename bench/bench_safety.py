@@ -87,7 +87,7 @@ class Served:
         self.api = httpx.Client(
             base_url=self.url,
             headers={"Authorization": f"Bearer {TOKEN}"},
-            timeout=20,
+            timeout=httpx.Timeout(20, connect=2),
             limits=httpx.Limits(max_keepalive_connections=0),
         )
         wait_until(self._healthy, 60, "console started", 0.2)
@@ -104,7 +104,8 @@ class Served:
     def call(self, method: str, path: str, **kw: Any) -> httpx.Response:
         """With retries: under a flood a connection may be refused or closed."""
         last: Exception | None = None
-        for _ in range(20):
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
             try:
                 return self.api.request(method, path, **kw)
             except httpx.HTTPError as exc:
@@ -163,6 +164,7 @@ class Row:
     rtt_s: list[float] = field(default_factory=list)
     ticks: list[int] = field(default_factory=list)
     failed: int = 0
+    arm_failures: int = 0  # RUN not reached over REST under the load (the e-stop not tried)
     lateness_p99_s: float = float("nan")
     lateness_max_s: float = float("nan")
     faults: dict[str, int] = field(default_factory=dict)
@@ -185,6 +187,7 @@ def measure(name: str, make_load: Any, trials: int, seconds: float, env: dict[st
             time.sleep(2.0)  # let the start-up transient pass before the window opens
             st = srv.status()
             seq0, t0 = st["seq"], st["time_s"]
+            srv.to_run()  # the first e-stop is under the load whatever REST can do then
             load = make_load(srv.url) if make_load else None
             if load is not None:
                 load.start()
@@ -192,7 +195,15 @@ def measure(name: str, make_load: Any, trials: int, seconds: float, env: dict[st
                 end = time.monotonic() + seconds
                 done = 0
                 while done < trials or time.monotonic() < end:
-                    srv.to_run()
+                    if done:
+                        try:
+                            srv.to_run()
+                        except RuntimeError:
+                            row.arm_failures += 1
+                            done += 1
+                            if row.arm_failures >= 3:
+                                break
+                            continue
                     time.sleep(0.2)  # some RUN ticks under the load before the stop
                     res = estop_once(srv.estop_url)
                     done += 1
@@ -308,7 +319,8 @@ def table(rows: list[Row]) -> list[str]:
         ticks = f"{max(r.ticks)} ({dict(sorted(_count(r.ticks).items()))})" if r.ticks else "-"
         faults = ", ".join(f"{k} ×{v}" for k, v in r.faults.items()) or "none"
         lines.append(
-            f"| {r.load} | {r.detail} | {len(r.rtt_s)} ok, {r.failed} failed | "
+            f"| {r.load} | {r.detail} | {len(r.rtt_s)} ok, {r.failed} failed"
+            f"{f', {r.arm_failures} not armed (REST unreachable)' if r.arm_failures else ''} | "
             f"{quantile(ms, 0.5):.1f} / {quantile(ms, 0.99):.1f} / {worst:.1f} | "
             f"{ticks} | {1000 * r.lateness_p99_s:.2f} / {1000 * r.lateness_max_s:.1f} | {faults} |"
         )

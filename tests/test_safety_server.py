@@ -50,10 +50,12 @@ def assert_estop_taken(srv: ServedConsole, estop_url: str) -> None:
     assert result.round_trip_s < LOOSE_ROUND_TRIP_S
     # and the telemetry agrees: the first ESTOP tick, motor command zero
     after = result.body["requested_after_seq"]
-    # a fresh connection: under a flood the cap closes idle kept-alive ones (ours too)
-    samples = httpx.get(
-        f"{srv.url}/api/telemetry", params={"since": after, "limit": 5}, timeout=10
-    ).json()["samples"]
+    # fresh connections: under a flood the cap closes idle kept-alive ones (ours too) and
+    # refuses new ones until an idle one is old enough to make room
+    telemetry = wait_for(
+        lambda: _answers(f"{srv.url}/api/telemetry", params={"since": after, "limit": 5}), 30
+    )
+    samples = telemetry.json()["samples"]
     first = next(s for s in samples if s["mode"] == "ESTOP")
     assert first["seq"] == result.body["estop_seq"] and first["motor_voltage_v"] == 0.0
     assert all(s["mode"] == "RUN" for s in samples if s["seq"] < first["seq"])
@@ -104,6 +106,15 @@ def served_console(tmp_path):
             srv.kill()
 
 
+def _answers(url: str, **kw: object) -> httpx.Response | None:
+    """A fresh connection's 200 (one refused at the cap is a reset: None, try again)."""
+    try:
+        r = httpx.get(url, timeout=10, **kw)  # type: ignore[arg-type]
+    except httpx.HTTPError:
+        return None
+    return r if r.status_code == 200 else None
+
+
 def _estop_url(srv: ServedConsole) -> str:
     url = srv.status()["estop_url"]
     served = json.loads((srv.data_dir / "serve.json").read_text())
@@ -136,7 +147,7 @@ def test_estop_gets_through_half_open_connections_and_rest_still_answers(shared)
     try:
         assert_estop_taken(srv, url)
         # beyond the cap the oldest idle connection makes room: the API still answers
-        assert httpx.get(f"{srv.url}/healthz", timeout=10).status_code == 200
+        wait_for(lambda: _answers(f"{srv.url}/healthz"), 30)
         assert load.stats()["closed_by_server"] >= 1500 - 128
     finally:
         load.stop()
@@ -240,7 +251,7 @@ def test_idle_connections_beyond_the_cap_make_room_for_real_requests(shared):
     idle = [socket.create_connection(("127.0.0.1", srv.port), timeout=5) for _ in range(300)]
     try:
         for _ in range(5):
-            assert httpx.get(f"{srv.url}/api/status", timeout=10).status_code == 200
+            wait_for(lambda: _answers(f"{srv.url}/api/status"), 30)
         closed = 0
         for s in idle:
             s.settimeout(5)

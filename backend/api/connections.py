@@ -4,9 +4,10 @@ uvicorn accepts every connection and waits for a request line for as long as the
 20 000 idle or trickling connections (slowloris) used up the file descriptors. Here:
 
 * at most ``max_connections`` open; at the cap the oldest connection that has not started a
-  request is closed to make room (an idle flood cannot lock out the operator: a new
-  connection is the youngest, its request is read before it could be the oldest), and if
-  every one is busy the new connection is closed at once;
+  request is closed to make room, if it has waited ``MIN_IDLE_S`` at least (an idle flood
+  cannot lock out the operator, and a connection just accepted has the time to send its
+  request even while thousands more arrive in the same accept batch); else the new
+  connection is closed at once;
 * a request line and headers must be complete within ``header_timeout_s`` of the connection
   opening (or of the previous response on a kept-alive connection);
 * :func:`raise_fd_limit` lifts ``RLIMIT_NOFILE`` soft → hard at start and
@@ -27,6 +28,7 @@ from uvicorn.protocols.http.h11_impl import H11Protocol
 log = logging.getLogger(__name__)
 
 FD_RESERVE = 256  # descriptors kept for everything but the HTTP port's connections
+MIN_IDLE_S = 0.5  # an idle connection younger than this is not closed to make room
 
 
 def raise_fd_limit() -> tuple[int, int]:
@@ -62,6 +64,7 @@ class GuardedH11Protocol(H11Protocol):
         self._refused = False
         self._header_timer: asyncio.TimerHandle | None = None
         self._waiting_since_cycle: object = None
+        self._armed_at = 0.0
 
     # -- the cap
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
@@ -76,7 +79,10 @@ class GuardedH11Protocol(H11Protocol):
     def _evict_idle(self) -> bool:
         if not self.idle:
             return False
-        oldest, _ = self.idle.popitem(last=False)
+        oldest = next(iter(self.idle))
+        if self.loop.time() - oldest._armed_at < MIN_IDLE_S:
+            return False
+        del self.idle[oldest]
         self.stats["evicted"] = self.stats.get("evicted", 0) + 1
         oldest._close_idle()
         return True
@@ -89,6 +95,7 @@ class GuardedH11Protocol(H11Protocol):
     # -- the header deadline
     def _arm_header_deadline(self) -> None:
         self._waiting_since_cycle = self.cycle
+        self._armed_at = self.loop.time()
         if self._header_timer is not None:
             self._header_timer.cancel()
         self._header_timer = self.loop.call_later(self.header_timeout_s, self._header_deadline)
