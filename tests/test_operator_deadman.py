@@ -200,7 +200,9 @@ def api(console):
     from backend.api import create_app
 
     run(console, 10, operator=False)
-    with TestClient(create_app(console, manage_lifecycle=False)) as client:
+    with TestClient(
+        create_app(console, manage_lifecycle=False), base_url="http://127.0.0.1"
+    ) as client:
         yield client
 
 
@@ -238,7 +240,9 @@ def test_heartbeat_needs_the_token_when_one_is_set(tmp_path):
     settings = load_settings(paths={"data_dir": tmp_path}, server={"token": "t0ken"})
     c = Console(settings, lockstep=True, with_viewer=False)
     try:
-        with TestClient(create_app(c, manage_lifecycle=False)) as client:
+        with TestClient(
+            create_app(c, manage_lifecycle=False), base_url="http://127.0.0.1"
+        ) as client:
             assert client.post("/api/operator/heartbeat").status_code == 401
             assert c.operator.view().heartbeats == 0
             ok = client.post("/api/operator/heartbeat", headers={"Authorization": "Bearer t0ken"})

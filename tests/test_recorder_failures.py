@@ -219,7 +219,9 @@ def test_api_stop_of_a_failed_recording_is_the_error_contract(console):
     disk = Disk()
     console.recorder._write = disk
     run(console, 10)
-    with TestClient(create_app(console, manage_lifecycle=False)) as client:
+    with TestClient(
+        create_app(console, manage_lifecycle=False), base_url="http://127.0.0.1"
+    ) as client:
         started = client.post("/api/recordings/start", json={"name": "api"})
         assert started.status_code == 200, started.text
         run(console, 50)

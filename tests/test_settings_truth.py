@@ -172,7 +172,7 @@ def served(tmp_path_factory):
         rig={"simulated_stale_after_periods": 30, "sim_drive_watchdog_periods": 30},
     )
     console = Console(settings, with_viewer=False)
-    with TestClient(create_app(console)) as client:
+    with TestClient(create_app(console), base_url="http://127.0.0.1") as client:
         yield client, console
 
 
