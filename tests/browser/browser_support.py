@@ -35,6 +35,9 @@ STARTUP_TIMEOUT_S = 30.0
 TEST_CONSOLE_ENV = {
     "COUNTERSTEER_RIG__SIMULATED_STALE_AFTER_PERIODS": "50",
     "COUNTERSTEER_RIG__SIM_DRIVE_WATCHDOG_PERIODS": "50",
+    # the page's heartbeats stall with chromium on a loaded 2-core machine: a 2 s deadman here
+    # (the deadman itself is tested tick by tick in tests/test_operator_deadman.py)
+    "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "2",
 }
 
 

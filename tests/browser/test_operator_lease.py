@@ -1,0 +1,47 @@
+"""The dashboard holds the operator lease: it shows it, arms with it, and when the page goes
+away (closed, as a crashed browser or a closed laptop) the console stops the motor itself."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+from browser_support import PageRecord, Server, bring_to_idle, open_page
+from playwright.sync_api import expect
+
+JS = "window.countersteer"
+
+
+def test_the_page_holds_the_lease_and_closing_it_stops_the_motor(
+    browser, server: Server, record: PageRecord, api: httpx.Client
+) -> None:
+    context, pg = open_page(browser, server.url, record)
+    closed = False
+    try:
+        pg.wait_for_function(
+            f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive", timeout=10000
+        )
+        bring_to_idle(api)
+        lease = api.get("/api/status").json()["operator"]
+        assert lease["alive"] and lease["holder"] == "dashboard"
+        # the page beats at a quarter of the server's timeout
+        assert pg.evaluate(f"{JS}.operator.periodMs") == lease["timeout_s"] * 1000 / 4
+        expect(pg.locator("#operator")).to_have_text("live")
+        expect(pg.locator("#arm")).to_be_enabled(timeout=5000)
+        pg.click("#arm")
+        expect(pg.locator("#mode")).to_have_text("RUN", timeout=5000)
+        context.close()  # the operator's page is gone: no more heartbeats, no request at all
+        closed = True
+        t0 = time.monotonic()
+        deadline = t0 + lease["timeout_s"] + 10.0
+        st = api.get("/api/status").json()
+        while st["mode"] == "RUN" and time.monotonic() < deadline:
+            time.sleep(0.05)
+            st = api.get("/api/status").json()
+        assert st["mode"] == "FAULT" and st["fault"]["code"] == "OPERATOR_LOST", st["fault"]
+        assert time.monotonic() - t0 >= lease["timeout_s"] * 0.5  # not before its time
+    finally:
+        if not closed:
+            context.close()
+        bring_to_idle(api)
+    assert not record.errors, record.errors
