@@ -262,3 +262,30 @@ def test_shutdown_records_the_zero_command_last_and_says_how_it_ended(console, m
     assert meta["ended"]["reason"] == "sigterm"
     assert meta["ended"]["last_command_v"] == 0.0
     assert meta["ended"]["last_seq"] == int(run_data.extras["seq"][-1])
+
+
+@pytest.mark.slow
+def test_sigterm_in_run_ends_the_open_recording_on_the_zero_command(tmp_path):
+    """The served process in RUN with a recording gets SIGTERM: the recording's last row is the
+    zero command (the e-stop's tick) and its sidecar says how it ended."""
+    from test_reliability_server import ServedConsole, wait_for
+
+    srv = ServedConsole(tmp_path / "data")
+    try:
+        wait_for(lambda: srv.post("/api/reset") and srv.status()["mode"] == "IDLE", 10.0, 0.2)
+        assert srv.post("/api/arm").json()["mode"] == "RUN"
+        assert srv.put("/api/rider", json={"profile": "step", "torque_nm": 5.0}).status_code == 200
+        rec = srv.post("/api/recordings/start", json={"name": "sigterm"}).json()
+        wait_for(lambda: srv.status()["recording"]["rows"] > 50, 10.0)
+        assert srv.status()["mode"] == "RUN"
+    finally:
+        srv.stop()
+    folder = srv.data_dir / "recordings" / rec["recording_id"]
+    run = read_run_csv(folder / "RUN.csv", rate_hz=100.0)
+    meta = json.loads((folder / "RUN.json").read_text())
+    assert run.voltage_v[-1] == 0.0
+    assert any(v != 0.0 for v in run.voltage_v[-60:-1])  # it was driving until then
+    assert meta["complete"] is True
+    assert meta["ended"]["reason"] in ("sigterm", "shutdown")
+    assert meta["ended"]["last_command_v"] == 0.0
+    assert meta["ended"]["last_seq"] == int(run.extras["seq"][-1])
