@@ -38,6 +38,7 @@ from core.rider import RiderProfile
 
 log = logging.getLogger(__name__)
 COMMAND_TIMEOUT_PERIODS = 50
+CAN_LOG_NAME = "CAN.log"  # candump format beside RUN.csv: can.LogReader, cantools decode
 
 
 class ConsoleError(CountersteerError):
@@ -133,7 +134,13 @@ class Console:
         self.command_timeout_s = COMMAND_TIMEOUT_PERIODS * self.dt + 1.0
         self.lockstep_periods_per_command = COMMAND_TIMEOUT_PERIODS
         self._stopped = False
-        self.recorder = Recorder(self.runtime.ring, self.data_dir, sidecar=self.sidecar)
+        self.recorder = Recorder(
+            self.runtime.ring,
+            self.data_dir,
+            sidecar=self.sidecar,
+            on_start=self._start_can_log,
+            on_stop=self._stop_can_log,
+        )
         if self.rig.rider is not None:  # the simulated balancing rider watches the virtual bike
             self.rig.rider.set_bike_source(self.runtime.bike_view)
         self.viewer: Any = None
@@ -421,11 +428,11 @@ class Console:
         if injector is None:
             raise ConsoleError("not_simulated", "fault injection exists only on the simulated rig")
         from backend.rig.codec import FrameName
-        from backend.rig.sim_drive import FaultInjection
+        from backend.rig.sim_drive import FaultInjection, FaultKind
 
         try:
             injection = FaultInjection(
-                kind=kind,
+                kind=FaultKind(kind),
                 frames=tuple(FrameName(f) for f in frames),
                 count=count,
                 delay_periods=delay,
@@ -483,6 +490,27 @@ class Console:
             **params.as_dict(),
         )
         return params
+
+    def _start_can_log(self, folder: Path) -> dict[str, Any]:
+        """The raw CAN traffic of a recording, beside RUN.csv (rigs that can capture it)."""
+        traffic = self.rig.traffic
+        if traffic is None:
+            return {"can_log": None}
+        try:
+            traffic.start_capture(folder / CAN_LOG_NAME)
+        except (OSError, ValueError) as exc:
+            log.error("recording %s: no CAN log: %s", folder.name, exc)
+            return {"can_log": None, "can_log_error": str(exc)}
+        return {"can_log": CAN_LOG_NAME, "can_log_error": None}
+
+    def _stop_can_log(self, folder: Path) -> dict[str, Any]:
+        traffic = self.rig.traffic
+        if traffic is None:
+            return {}
+        error = traffic.stop_capture(folder / CAN_LOG_NAME)
+        if error is not None:
+            log.error("recording %s: CAN log stopped early: %s", folder.name, error)
+        return {"can_log_error": error} if error else {}
 
     def sidecar(self) -> dict[str, Any]:
         return {

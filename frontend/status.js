@@ -6,7 +6,7 @@
 // sample whose mode is ESTOP confirms it. While the stream is down the badge says
 // DISCONNECTED and every command but the e-stop is disabled.
 
-import { errorText, post } from "./api.js";
+import { errorText, estop, post, setEStopUrl } from "./api.js";
 import { STALE_AFTER_MS } from "./stream.js";
 
 const $ = (id) => document.getElementById(id);
@@ -26,6 +26,13 @@ export function toast(text, kind = "info") {
     el.textContent = "";
     el.className = "message";
   }, 8000);
+}
+
+export function clearToast() {
+  const el = $("message");
+  clearTimeout(toast.timer);
+  el.textContent = "";
+  el.className = "message";
 }
 
 export class StatusBar {
@@ -67,6 +74,7 @@ export class StatusBar {
 
   async estop(source) {
     const pressed = performance.now();
+    document.dispatchEvent(new Event("countersteer-urgent")); // the charts wait, the badge first
     this.estopsRequested += 1;
     const btn = $("estop");
     btn.classList.add("pressed");
@@ -86,7 +94,7 @@ export class StatusBar {
     }
     // Retry a few times: an e-stop that did not arrive must not be mistaken for one that did.
     for (let i = 0; i < 3; i += 1) {
-      const res = await post("/api/estop");
+      const res = await estop();
       if (res.ok) {
         toast(`E-STOP sent (${source}): ${res.data.message}`, "message-estop");
         return;
@@ -184,6 +192,7 @@ export class StatusBar {
 
   update(status) {
     this.status = status;
+    setEStopUrl(status.estop_url);
     const mode = status.mode || "—";
     if (this.estopPending !== null && mode === "ESTOP") {
       const last = this.estopTimes.at(-1);
