@@ -28,7 +28,7 @@ import re
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -95,21 +95,29 @@ class RecordingInfo:
         }
 
 
+class _PartialWriteError(OSError):
+    """A write that stopped part way: ``written`` bytes of it reached the file."""
+
+    def __init__(self, cause: OSError | None, written: int) -> None:
+        if cause is None:  # no progress without an error: the disk is full
+            super().__init__(errno.ENOSPC, "short write: no space left on device")
+        else:
+            super().__init__(cause.errno, cause.strerror or str(cause))
+        self.written = written
+
+
 def _write_all(write: Writer, fd: int, data: bytes) -> int:
     """Write ``data`` whole, completing short writes; returns the bytes written. A write that
-    makes no progress (0 bytes) raises ENOSPC; an ``OSError`` carries ``written``."""
+    fails or makes no progress raises :class:`_PartialWriteError` (how much got out)."""
     done = 0
     view = memoryview(data)
     while done < len(data):
         try:
             n = write(fd, view[done:])
         except OSError as exc:
-            exc.written = done  # type: ignore[attr-defined]
-            raise
+            raise _PartialWriteError(exc, done) from exc
         if n <= 0:
-            exc = OSError(errno.ENOSPC, "short write: no space left on device")
-            exc.written = done  # type: ignore[attr-defined]
-            raise exc
+            raise _PartialWriteError(None, done)
         done += n
     return done
 
@@ -367,7 +375,7 @@ class Recorder:
                 _write_all(self._write, a.fd, b"".join(rows))  # type: ignore[arg-type]
                 complete = len(rows)
             except OSError as exc:
-                written = getattr(exc, "written", 0)
+                written = exc.written if isinstance(exc, _PartialWriteError) else 0
                 complete, kept = 0, 0
                 for r in rows:  # the rows that made it whole; a torn one is cut off
                     if kept + len(r) > written:
@@ -378,11 +386,13 @@ class Recorder:
                 self._fail(a, exc)
                 return
             self._account(a, samples, sum(len(r) for r in rows))
-            if len(read.samples) < 2000 or (a.stop_seq is not None and a.last_seq >= a.stop_seq):
+            if len(read.samples) < 2000 or (
+                a.stop_seq is not None and a.last_seq is not None and a.last_seq >= a.stop_seq
+            ):
                 return
 
     @staticmethod
-    def _account(a: _Active, samples: list[TelemetrySample], nbytes: int) -> None:
+    def _account(a: _Active, samples: Sequence[TelemetrySample], nbytes: int) -> None:
         if not samples:
             return
         if a.first_seq is None:
