@@ -64,7 +64,12 @@ export class RecordingsPanel {
     const rec = status.recording;
     this.stopBtn.disabled = !rec;
     this.startBtn.disabled = !!rec;
-    this.active.textContent = rec ? `recording ${rec.recording_id}: ${rec.rows} rows` : "not recording";
+    this.active.textContent = !rec
+      ? "not recording"
+      : rec.failed // a failed write ended it: said until Stop acknowledges it
+        ? `recording ${rec.recording_id} FAILED (${rec.failed.reason}: ${rec.failed.detail}): ${rec.rows} complete rows kept; press Stop`
+        : `recording ${rec.recording_id}: ${rec.rows} rows`;
+    this.active.classList.toggle("bad", !!(rec && rec.failed));
   }
 
   openButton(r) {
