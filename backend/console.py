@@ -454,15 +454,15 @@ class Console:
             plant = params.plant(self.rig_constants)
         except ValueError as exc:
             raise ConsoleError("bad_parameters", str(exc), 422) from None
-        poles = pid.closed_loop_poles(plant, self.gains, self.dt)
-        if not pid.is_stable(poles):
-            raise ConsoleError(
-                "unstable_gains",
-                "refused: the current PID gains would be unstable with these parameters",
-                409,
-                closed_loop_poles=[complex(p) for p in poles],
-            )
-        with self._settings_lock:
+        with self._settings_lock:  # the gains checked are the gains the new design gets
+            poles = pid.closed_loop_poles(plant, self.gains, self.dt)
+            if not pid.is_stable(poles):
+                raise ConsoleError(
+                    "unstable_gains",
+                    "refused: the current PID gains would be unstable with these parameters",
+                    409,
+                    closed_loop_poles=[complex(p) for p in poles],
+                )
             current = self.runtime.design
             design = self._design(params, self.gains, self.observer_config, current.bike.speed_m_s)
             mark = self.param_store.mark()
