@@ -177,14 +177,22 @@ def served(tmp_path_factory):
 
 
 def test_concurrent_writes_leave_reads_equal_to_what_the_loop_runs(served):
-    """Observer redesigns, gain and speed changes from threads at once, 30 times: after the
-    writers join, GET /api/observer and /api/gains describe the design the loop runs (its
-    observer poles recomputed independently from the reported specification)."""
+    """Observer redesigns, gain, speed and parameter changes from threads at once, 30 times:
+    after the writers join, GET /api/observer, /api/gains and /api/parameters describe the
+    design the loop runs (its observer poles recomputed independently from the reported
+    specification and parameters)."""
     client, console = served
+    base = console.parameters
     for trial in range(TRIALS):
         settlings = [0.15 + 0.01 * ((trial + k) % 7) for k in range(3)]
         kps = [80.0 + trial + 5 * k for k in range(2)]
-        barrier = threading.Barrier(6)
+        barrier = threading.Barrier(7)
+        params = ParameterSet(
+            inertia_kg_m2=base.inertia_kg_m2 * (1.0 + 0.02 * (trial % 5)),
+            viscous_nm_s_per_rad=base.viscous_nm_s_per_rad,
+            coulomb_nm=base.coulomb_nm,
+            provenance=Provenance(source="table1", run_id=None, method=None, applied_at="t"),
+        )
         statuses: list[int] = []
 
         def put(
@@ -196,7 +204,13 @@ def test_concurrent_writes_leave_reads_equal_to_what_the_loop_runs(served):
         jobs = [("/api/observer", {"settling_time_s": ts}) for ts in settlings]
         jobs += [("/api/gains", {"kp": kp}) for kp in kps]
         jobs += [("/api/speed", {"speed_m_s": 20.0 + trial % 3})]
+
+        def apply(p: ParameterSet = params, barrier: threading.Barrier = barrier) -> None:
+            barrier.wait(10.0)
+            console.apply_parameters(p)  # the identification "apply" path, minus the run
+
         threads = [threading.Thread(target=put, args=job) for job in jobs]
+        threads.append(threading.Thread(target=apply))
         for t in threads:
             t.start()
         for t in threads:
@@ -209,6 +223,9 @@ def test_concurrent_writes_leave_reads_equal_to_what_the_loop_runs(served):
         assert obs["settling_time_s"] in settlings and gains["kp"] in kps
         assert gains["kp"] == running.pid.kp
         assert obs["kind"] == running.observer_kind
+        reported = client.get("/api/parameters").json()
+        assert reported["inertia_kg_m2"] == params.inertia_kg_m2  # the one parameter writer
+        assert console.parameters.plant(console.rig_constants) == running.plant
         spec = ObserverConfig(obs["kind"], obs["settling_time_s"], obs["overshoot"], None)
         redesigned = console._design(console.parameters, console.gains, spec, 20.0)
         want = sorted(observer_poles(redesigned), key=lambda z: (z.real, z.imag))
