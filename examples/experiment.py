@@ -76,6 +76,14 @@ def main(argv: list[str] | None = None) -> int:
         cs.apply_identification(run["run_id"])
 
         cs.set_rider("hands_off")
+        st = cs.status()
+        if st["mode"] != "IDLE":  # say why instead of a bare 409 from arm
+            fault = st["fault"] or {}
+            print(
+                f"cannot arm: {st['mode']} {fault.get('code')}: {fault.get('reason')}",
+                file=sys.stderr,
+            )
+            return 1
         cs.arm()
         rec = cs.start_recording(name="step")
         time.sleep(1.0)
