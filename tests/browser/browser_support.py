@@ -33,9 +33,13 @@ STARTUP_TIMEOUT_S = 30.0
 # and bench/ own that). With chromium on the same 2 cores, and other jobs on a shared machine,
 # single ticks 100–300 ms late were seen here, and the default 3-period stale/watchdog limits
 # (30 ms) latched faults that are no test's subject. 50 periods (0.5 s) keep both checks armed.
+# The same for the operator deadman: the page's heartbeats (every 125 ms) are timers of a
+# renderer that chromium's own load delays here by up to ~0.5 s; the deadman has its own tests
+# (tests/test_operator_deadman.py), the dashboard's get 2 s.
 TEST_CONSOLE_ENV = {
     "COUNTERSTEER_RIG__SIMULATED_STALE_AFTER_PERIODS": "50",
     "COUNTERSTEER_RIG__SIM_DRIVE_WATCHDOG_PERIODS": "50",
+    "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "2.0",
 }
 
 
