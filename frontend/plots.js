@@ -465,6 +465,7 @@ export class LivePlots {
 
   setWindow(seconds) {
     this.windowS = seconds;
+    if (this.replay) this.replay.span = Math.min(seconds, this.replay.duration || seconds);
     this.dirty = true;
     if (this.paused || this.replay) this.draw(performance.now());
   }
@@ -479,7 +480,9 @@ export class LivePlots {
     const store = emptyStore();
     this.appendTo(store, samples, 0);
     const t = store.t;
-    this.replay = { name, store, tEnd: t.length ? t[t.length - 1] : 0 };
+    const duration = t.length ? t[t.length - 1] - t[0] : 0;
+    // a recording shorter than the window fills the charts
+    this.replay = { name, store, duration, tEnd: t.length ? t[t.length - 1] : 0, span: Math.min(this.windowS, duration || this.windowS) };
     this.dirty = true;
     this.draw(performance.now());
     return { tMin: t.length ? t[0] : 0, tMax: this.replay.tEnd };
@@ -503,7 +506,7 @@ export class LivePlots {
     const t = store.t;
     let tMax = t.length ? t[t.length - 1] : 0;
     if (this.replay) tMax = this.replay.tEnd;
-    const tMin = tMax - this.windowS;
+    const tMin = tMax - (this.replay ? this.replay.span : this.windowS);
     const lo = lowerBound(t, tMin);
     const hi = this.replay ? lowerBound(t, tMax + 1e-9) : t.length;
     for (const { series, chart } of this.charts) {

@@ -50,6 +50,7 @@ def test_estop_shows_at_once_with_the_3d_view_shown(page_3d: Page, api: httpx.Cl
     )
     shown, confirmed = measure_estop(page, api, PRESSES)
     print(f"3D shown: e-stop shown ms {shown}; confirmed ms {confirmed}")
+    page.uncheck("#viser-show")  # the teardown's full-page screenshot, without software WebGL
     assert statistics.median(shown) <= ESTOP_SHOWN_MEDIAN_MS, shown
     assert percentile(shown, 99) <= ESTOP_SHOWN_P99_3D_MS, shown
 
@@ -108,7 +109,7 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
     row = page.locator(f"#rec-list tr[data-recording='{rec['recording_id']}']")
     expect(row).to_be_visible(timeout=8000)
     row.locator("button.rec-open").click()
-    expect(page.locator("#replay")).to_be_visible(timeout=3000)
+    expect(page.locator("#replay")).to_be_visible(timeout=10000)  # fetch + parse the CSV
     expect(page.locator("#replay-name")).to_contain_text(rec["recording_id"])
     x_max = page.evaluate(f"{JS}.plots.charts[0].chart.scales.x.max")
     lo = float(page.locator("#scrub").get_attribute("min"))
@@ -123,6 +124,7 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
     # the recording's own samples are shown, not the live ones
     t = page.evaluate(f"{JS}.plots.data.t")
     assert t[0] == pytest.approx(lo, abs=1e-6) and t[-1] <= x_max + 1e-6
+    page.evaluate("window.scrollTo(0, 0)")
     _shot(page, "recording_replay")
     page.click("#replay-live")
     expect(page.locator("#replay")).to_be_hidden()
