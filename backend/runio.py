@@ -31,7 +31,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -103,7 +103,7 @@ def _read_text(path: Path) -> str:
         raise InputError(path, f"cannot read: {exc}") from None
 
 
-def _rows(path: Path, text: str) -> Iterable[tuple[int, list[str]]]:
+def _rows(path: Path, text: str) -> Iterator[tuple[int, list[str]]]:
     """(line number, cells) of each non-blank CSV row."""
     reader = csv.reader(io.StringIO(text, newline=""))
     try:
@@ -166,7 +166,7 @@ def read_run_csv(path: str | Path, rate_hz: float | None = None) -> RunData:
             header_line,
         )
     index = {name: header.index(name) for name in header}
-    required = {name: [] for name in REQUIRED_COLUMNS}
+    required: dict[str, list[float]] = {name: [] for name in REQUIRED_COLUMNS}
     extra_cells: dict[str, list[str]] = {name: [] for name in header if name not in required}
     lines: list[int] = []
     for line, cells in rows:
@@ -176,8 +176,8 @@ def read_run_csv(path: str | Path, rate_hz: float | None = None) -> RunData:
             )
         for name, values in required.items():
             values.append(_parse_number(path, line, name, cells[index[name]]))
-        for name, values in extra_cells.items():
-            values.append(cells[index[name]])
+        for name, texts in extra_cells.items():
+            texts.append(cells[index[name]])
         lines.append(line)
     if not lines:
         raise InputError(path, "header only: no data rows", header_line)
@@ -360,6 +360,15 @@ class ParamsEstimate:
     coulomb_neg_std_nm: float | None = None
     delay_std_s: float | None = None
     not_well_determined_because: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # one normal form: friction by direction defaults to the mean, missing flags are false
+        if self.coulomb_pos_nm is None:
+            object.__setattr__(self, "coulomb_pos_nm", float(self.coulomb_nm))
+        if self.coulomb_neg_nm is None:
+            object.__setattr__(self, "coulomb_neg_nm", float(self.coulomb_nm))
+        flags = {key: bool(self.well_determined.get(key, False)) for key in FLAG_KEYS}
+        object.__setattr__(self, "well_determined", flags)
 
     def plant_kwargs(self) -> dict[str, float]:
         """Keyword arguments of ``RigConstants.plant(...)``."""

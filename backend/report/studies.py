@@ -286,7 +286,7 @@ def identification_study(
     """
     dt = 1.0 / rate_hz
     seed = sensors.seed
-    specs = {
+    specs: dict[str, tuple[signals.SignalSpec, float]] = {
         IDENTIFICATION_RUN: (signals.IDENTIFICATION_CHIRP, signals.IDENTIFICATION_CHIRP.duration_s),
         "validation_chirp": (signals.VALIDATION_CHIRP, signals.VALIDATION_CHIRP.duration_s),
         "validation_rectangle": (signals.VALIDATION_RECTANGLE, RECTANGLE_DURATION_S),
