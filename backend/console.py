@@ -305,10 +305,14 @@ class Console:
 
     def heartbeat(self, holder: str = "operator") -> LeaseView:
         """Renew the operator lease (the deadman of RUN and IDENTIFY)."""
+        before = self.operator.view()
         try:
-            return self.operator.beat(holder)
+            view = self.operator.beat(holder)
         except ValueError as exc:
             raise ConsoleError("validation_error", str(exc), 422) from None
+        if not before.alive or before.holder != holder:  # a new or returning operator
+            self._event("operator_connect", f"operator {holder} connected", holder=holder)
+        return view
 
     def require_operator(self, what: str) -> None:
         """Refuse before side effects when no operator is live (the loop checks again)."""

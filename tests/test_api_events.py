@@ -73,12 +73,14 @@ def test_events_since_and_the_stream(client):
     assert all(e["seq"] > head for e in body["events"])
     assert body["write_errors"] == 0
     with client.websocket_connect("ws://127.0.0.1/api/stream") as ws:
-        for _ in range(20):
+        streamed: list[str] = []
+        for _ in range(60):  # the newest events at connect, then each new one
             msg = ws.receive_json()
             if msg["type"] == "events":
+                streamed += [e["kind"] for e in msg["events"]]
+            if "estop" in streamed:
                 break
-        assert msg["type"] == "events"
-        assert "estop" in [e["kind"] for e in msg["events"]]
+        assert "estop" in streamed, streamed
     # reset-bike from ESTOP: IDLE again, and that is an event too
     r = client.post("/api/bike/reset").json()
     assert r["mode"] == "IDLE"

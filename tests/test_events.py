@@ -119,12 +119,13 @@ def test_console_operations_are_events_at_their_control_time(console, tmp_path):
     console.reset_bike()
     kinds = [e.kind for e in console.events.since()]
     assert kinds == [
-        "arm", "gains", "speed", "rider", "estop", "reset", "fault", "reset", "bike_reset",
+        "operator_connect", "arm", "gains", "speed", "rider", "estop", "reset", "fault",
+        "reset", "bike_reset",
     ]  # fmt: skip
     fault = next(e for e in console.events.since() if e.kind == "fault")
     assert fault.data["code"] == "SENSOR_NON_FINITE" and "SENSOR_NON_FINITE" in fault.text
     times = [e.time_s for e in console.events.since()]
-    assert times == sorted(times) and times[0] > 0.0
+    assert times == sorted(times) and times[1] > 0.0  # the connect came at t = 0
     console.stop()  # flushes
     lines = (tmp_path / EVENTS_FILE).read_text().splitlines()
     assert [json.loads(x)["kind"] for x in lines] == kinds
@@ -136,7 +137,7 @@ def test_refused_operations_are_not_events(console):
         console.set_speed(-3.0)
     with pytest.raises(ConsoleError):
         console.set_gains(kp=-5.0)
-    assert console.events.since() == []
+    assert [e.kind for e in console.events.since()] == ["operator_connect"]
 
 
 def test_identification_start_and_end(console):
@@ -147,3 +148,22 @@ def test_identification_start_and_end(console):
     kinds = [(e.kind, e.data.get("run_id")) for e in console.events.since()]
     assert ("identification_start", rec.run_id) in kinds
     assert ("identification_end", rec.run_id) in kinds
+
+
+def test_operator_connect_and_lost(console):
+    """The lease lapsing is an event in any mode (and in RUN also the OPERATOR_LOST fault)."""
+    run(console, 5)
+    console.arm()
+    timeout_ticks = round(console.settings.safety.operator_timeout_s / console.dt)
+    for _ in range(timeout_ticks + 5):  # no heartbeats
+        console.rig.advance()
+        console.runtime.tick()
+    console.heartbeat("second-operator")
+    kinds = [e.kind for e in console.events.since()]
+    assert kinds[:2] == ["operator_connect", "arm"]
+    lost = kinds.index("operator_lost")
+    assert "fault" in kinds[lost - 1 : lost + 2]  # OPERATOR_LOST latched at the same tick
+    assert kinds[-1] == "operator_connect"
+    assert console.events.since()[-1].data["holder"] == "second-operator"
+    fault = next(e for e in console.events.since() if e.kind == "fault")
+    assert fault.data["code"] == "OPERATOR_LOST"

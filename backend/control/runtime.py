@@ -94,6 +94,7 @@ class ControlRuntime:
         self._on_identification_done = on_identification_done
         # the deadman of RUN and IDENTIFY (judged every tick, see _check_operator)
         self.operator = operator or OperatorLease(settings.safety.operator_timeout_s)
+        self._operator_alive = False  # as last judged by the loop (its operator_lost event)
         # appends only (lock-free, no I/O): a writer thread of the EventLog does the files
         self.events = events if events is not None else EventLog(None)
         self._commands: queue.SimpleQueue[cmd.Command] = queue.SimpleQueue()
@@ -356,8 +357,21 @@ class ControlRuntime:
 
     def _check_operator(self, t: float) -> None:
         """Deadman: RUN and IDENTIFY stop by the loop's own judgement when the operator's
-        heartbeats stop (IDLE, FAULT and ESTOP need nobody). The motor goes to zero this tick."""
-        if self._mode not in (Mode.RUN, Mode.IDENTIFY) or self.operator.alive():
+        heartbeats stop (IDLE, FAULT and ESTOP need nobody). The motor goes to zero this tick.
+        A lease that lapses, in any mode, is an ``operator_lost`` event."""
+        alive = self.operator.alive()
+        if alive != self._operator_alive:
+            self._operator_alive = alive
+            if not alive:
+                view = self.operator.view()
+                self.events.append(
+                    "operator_lost",
+                    f"operator {view.holder or '?'}: "
+                    f"no heartbeat for {self.operator.timeout_s:g} s",
+                    t,
+                    holder=view.holder,
+                )
+        if self._mode not in (Mode.RUN, Mode.IDENTIFY) or alive:
             return
         age = self.operator.age_ns()
         since = "never" if age is None else f"for {age / 1e9:.3f} s"
