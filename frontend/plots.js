@@ -198,7 +198,6 @@ export class LivePlots {
     const extra = this.extras[spec.id];
     if (!extra) return spec.series;
     const v = fieldView(extra);
-    const hasRight = spec.axes.some((a) => a.side === 1);
     return [
       ...spec.series,
       {
@@ -206,7 +205,7 @@ export class LivePlots {
         label: `${extra} [${v.unit}]`,
         stroke: EXTRA_COLORS[CHARTS.indexOf(spec) % EXTRA_COLORS.length],
         width: 1.5,
-        scale: hasRight ? "extra" : "extra",
+        scale: "extra", // its own scale: on the right axis when the chart has none, else unlabelled
         extra: true,
       },
     ];
