@@ -481,9 +481,11 @@ def _estimate_from_json(
         value = obj.get(key)
         if value is None and nullable:
             return None
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
-        ok = ok and math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)
-        if not ok:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not (math.isfinite(value) and (value > 0.0 if positive else value >= 0.0))
+        ):
             kind = "a positive" if positive else "a non-negative"
             extra = " or null" if nullable else ""
             raise InputError(
@@ -492,6 +494,11 @@ def _estimate_from_json(
                 _json_line(text, key),
             )
         return float(value)
+
+    def required_number(key: str, *, positive: bool) -> float:
+        value = number(key, positive=positive, nullable=False)
+        assert value is not None  # number() refuses null when not nullable
+        return value
 
     well = obj.get("well_determined", {})
     if (
@@ -526,9 +533,9 @@ def _estimate_from_json(
             _json_line(text, "delay_s"),
         )
     return ParamsEstimate(
-        inertia_kg_m2=number("inertia_kg_m2", positive=True, nullable=False),
-        viscous_nm_s_per_rad=number("viscous_nm_s_per_rad", positive=False, nullable=False),
-        coulomb_nm=number("coulomb_nm", positive=False, nullable=False),
+        inertia_kg_m2=required_number("inertia_kg_m2", positive=True),
+        viscous_nm_s_per_rad=required_number("viscous_nm_s_per_rad", positive=False),
+        coulomb_nm=required_number("coulomb_nm", positive=False),
         inertia_std_kg_m2=number("inertia_std_kg_m2", positive=False, nullable=True),
         viscous_std_nm_s_per_rad=number("viscous_std_nm_s_per_rad", positive=False, nullable=True),
         coulomb_std_nm=number("coulomb_std_nm", positive=False, nullable=True),

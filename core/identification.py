@@ -148,7 +148,7 @@ class MotorConstants:
         )
 
 
-ParamVector = Sequence[float] | np.ndarray  # p = [J_eq, β'_eq, β_s]
+ParamVector = Sequence[float] | np.ndarray  # p = [J_eq, β'_eq, β_s, ...]
 
 
 class SampledRun(Protocol):
@@ -1015,6 +1015,7 @@ def simulate_model(
     padded = np.concatenate([np.zeros(whole + 1), u_all])
     u_late = padded[1 : n + 1].tolist()  # u_{k-m}
     u_early = padded[:n].tolist()  # u_{k-m-1}
+    pieces: list[tuple[Any, str | None]]  # (ZOH tables, which input the piece holds)
     if frac == 0.0:
         pieces = [(_tables(plant, dt), None)]
     else:
@@ -1084,7 +1085,7 @@ DELAY_GRID_S = tuple(0.005 * k for k in range(7))
 interchangeable at low frequency, so a local fit from 0 would stop at ``d = 0``)."""
 
 
-def _clean_p0(p0: Sequence[float]) -> np.ndarray:
+def _clean_p0(p0: ParamVector) -> np.ndarray:
     """``[J, β', β_s, Δ_s, d]`` from a 3-, 4- or 5-vector (missing: 0)."""
     out = np.zeros(5)
     v = np.asarray(p0, dtype=float)
@@ -1117,22 +1118,22 @@ def output_error_fit(
     fp0 = max(start[2] + start[3], 1e-3)
     fn0 = max(start[2] - start[3], 1e-3)
     d0 = min(max(start[4], 0.0), MAX_DELAY_S) if fit_delay else max(start[4], 0.0)
-    x_start = [J0, b0, fp0]
-    lower = [1e-6, sim_motor.back_emf_damping * (1.0 + 1e-9), 0.0]
-    upper = [np.inf, np.inf, np.inf]
+    starts = [J0, b0, fp0]
+    lows = [1e-6, sim_motor.back_emf_damping * (1.0 + 1e-9), 0.0]
+    highs = [np.inf, np.inf, np.inf]
     if fit_asymmetry:
-        x_start.append(fn0)
-        lower.append(0.0)
-        upper.append(np.inf)
+        starts.append(fn0)
+        lows.append(0.0)
+        highs.append(np.inf)
     if fit_delay:
-        x_start.append(d0)
-        lower.append(0.0)
-        upper.append(MAX_DELAY_S)
-    x_start = np.array(x_start)
+        starts.append(d0)
+        lows.append(0.0)
+        highs.append(MAX_DELAY_S)
+    x_start = np.array(starts)
     scale = np.abs(x_start)
     if fit_delay:
         scale[-1] = dt  # the delay's natural unit
-    lower, upper = np.array(lower), np.array(upper)
+    lower, upper = np.array(lows), np.array(highs)
     x0_state = _initial_state(theta, current, dt)
 
     def unpack(q: np.ndarray) -> tuple[float, float, float, float, float]:
@@ -1309,7 +1310,7 @@ class SyntheticRun:
 def synthetic_run(
     run: SampledRun,
     motor: MotorConstants,
-    p: Sequence[float],
+    p: ParamVector,
     asymmetry_nm: float = 0.0,
     delay_s: float = 0.0,
 ) -> SyntheticRun:
@@ -1761,7 +1762,7 @@ def assess(
     stat = np.asarray(result.std, dtype=float)
     bias = np.asarray(result.self_check_bias, dtype=float)
     honest = np.sqrt(stat**2 + np.where(np.isfinite(bias), bias, 0.0) ** 2)
-    fit = dict(result.fit)
+    fit: dict[str, Any] = dict(result.fit)  # floats, and the saturation source (a name)
     for name, value in zip(PARAMETER_NAMES, stat, strict=True):
         fit[f"statistical_std_{name}"] = float(value)
     fit["model_adequacy_ratio"] = adequacy

@@ -22,13 +22,14 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from backend.simulation_runs import simulate_run_columns
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # imported lazily at run time: the CLI starts fast
+    from backend.rigfile import HandlebarConfig
     from core.rider import RiderProfile
 
 NAME = "simulate"
@@ -162,7 +163,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _override_value(text: str) -> object:
+def _override_value(text: str) -> bool | float | str:
     low = text.strip().lower()
     if low in ("true", "false"):
         return low == "true"
@@ -172,7 +173,7 @@ def _override_value(text: str) -> object:
         return text.strip()
 
 
-def apply_rig_sim_overrides(table: object, overrides: list[str]) -> object:
+def apply_rig_sim_overrides(table: HandlebarConfig, overrides: list[str]) -> HandlebarConfig:
     """``table`` (a HandlebarConfig) with ``KEY=VALUE`` overrides of its simulated-rig
     constants; raises UsageError naming a bad key or value."""
     from dataclasses import asdict
@@ -183,7 +184,7 @@ def apply_rig_sim_overrides(table: object, overrides: list[str]) -> object:
     from backend.rigfile import IMPERFECTION_KEYS, imperfections_from_mapping
     from core.rig_sim import RigImperfections
 
-    simulator: dict[str, object] = {}
+    simulator: dict[str, Any] = {}  # HandlebarConfig fields, checked one by one below
     imperfect: dict[str, object] = {}
     for item in overrides:
         key, sep, raw = item.partition("=")
