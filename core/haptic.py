@@ -63,6 +63,17 @@ def haptic_initial(
     )
 
 
+def reset_bike(s: HapticState, theta_rad: float) -> HapticState:
+    """The bike upright and straight again, the reference blending from the bar's angle; the
+    controller keeps its state (its disturbance estimate still holds the rider's torque)."""
+    return HapticState(
+        bike_x=sharp.initial_state(),
+        controller=s.controller,
+        blend_offset_rad=theta_rad,
+        time_since_arm_s=0.0,
+    )
+
+
 def _reference(p: HapticParams, delta: float, offset: float, t: float) -> float:
     w = 0.0 if p.blend_s <= 0.0 else max(0.0, 1.0 - t / p.blend_s)
     return min(max(delta + w * offset, -p.soft_limit_rad), p.soft_limit_rad)

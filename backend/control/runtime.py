@@ -589,9 +589,15 @@ class ControlRuntime:
                 return "reset: bike upright, IDLE"
             if mode is Mode.RUN and self._last_measurement is not None:
                 # upright and straight again; the reference blends from the bar's angle
-                self._haptic_state = haptic.haptic_initial(
-                    self._last_measurement.angle_rad, self._design.bike
-                )
+                if self._haptic_state is None:
+                    m = self._last_measurement
+                    self._haptic_state = haptic.haptic_initial(
+                        m.angle_rad, m.current_a, self._design.bank
+                    )
+                else:
+                    self._haptic_state = haptic.reset_bike(
+                        self._haptic_state, self._last_measurement.angle_rad
+                    )
             self.events.append("bike_reset", "bike upright", t)
             return "bike upright"
         if isinstance(c, cmd.Reset):
