@@ -307,6 +307,7 @@ def robustness_grid(
     stiffness: tuple[float, ...] = HAND_STIFFNESS,
     damping: tuple[float, ...] = HAND_DAMPING,
     inertia: tuple[float, ...] = HAND_INERTIA,
+    factors: tuple[float, ...] = PARAM_FACTORS,
 ) -> list[GridPoint]:
     """Poles over J_eq, β'_eq ±30 %, hands (k, c, J_hand) and 0/1 extra delay (β_s is
     nonlinear: the nonlinear step cases cover it)."""
@@ -314,7 +315,7 @@ def robustness_grid(
     blocks = {speed: loop_blocks(settings, kind, speed) for speed in speeds}
     out = []
     for speed, fj, fb, k, c, jh, d in itertools.product(
-        speeds, PARAM_FACTORS, PARAM_FACTORS, stiffness, damping, inertia, (0, 1)
+        speeds, factors, factors, stiffness, damping, inertia, (0, 1)
     ):
         plant = replace(
             nominal,
@@ -379,7 +380,7 @@ def haptic_study(settings: Settings, speeds: tuple[float, ...] = (20.0, 8.0)) ->
         grid={
             k: robustness_grid(
                 settings, k, speeds, stiffness=(0.0, 500.0), damping=(0.0, 10.0),
-                inertia=(0.0, 0.05),
+                inertia=(0.0, 0.05), factors=(0.7, 1.3),
             )
             for k in KINDS
         },

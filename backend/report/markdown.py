@@ -161,7 +161,7 @@ def captions(d: st.ReportData) -> dict[str, tuple[str, str]]:
         "transparency_robustness.png": (
             "Robustness grid (issue 12)",
             "Largest closed-loop |z| once the held bike's own unstable modes are set aside, "
-            "for J_eq and β'_eq ±30 %, hands 0 or 500 N m/rad, 0 or 10 N m s/rad, 0 or "
+            "for J_eq and β'_eq × 0.7 or 1.3, hands 0 or 500 N m/rad, 0 or 10 N m s/rad, 0 or "
             "0.05 kg m² (the grid's corners; bench/results/haptic.md has the whole grid), at "
             "20 and 8 m/s, without (o) and with (x) one extra sample of measurement delay.",
         ),
