@@ -104,7 +104,7 @@ class ControllerSettings(_Section):
     """[controller]: which position controller drives the bar (core.controllers) and the
     transparency controller's tuning (core.transparency, docs/haptic.md)."""
 
-    kind: Literal["transparent", "paper"] = "transparent"
+    kind: Literal["paper", "transparent"] = "paper"
     tracking_time_constant_s: float = Field(0.005, ge=0.0, le=1.0)
     dob_bandwidth_hz: float = Field(8.0, gt=0.0, le=50.0)
     dob_order: Literal[1, 2] = 2

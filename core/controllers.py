@@ -1,4 +1,4 @@
-"""The handlebar position controllers, one registry: ``transparent`` (issue 12) and ``paper``.
+"""The handlebar position controllers, one registry: ``paper`` (eq. 14-16) and ``transparent``.
 
 Both run every sample while the console is in RUN, so switching between them is bumpless:
 the transparency controller's disturbance observer only needs the measurements and the voltage
@@ -31,7 +31,18 @@ class ControllerInfo:
     gain_names: tuple[str, ...]
 
 
+# "paper" first: the registry's default, as in the settings (docs/haptic.md says why)
 CONTROLLERS: Registry[ControllerInfo] = Registry("controller")
+CONTROLLERS.register(
+    "paper",
+    ControllerInfo(
+        uses_reference_preview=False,
+        uses_current=False,
+        gain_names=("kp", "ki", "kd", "derivative_filter_s", "output_limit_v"),
+    ),
+    label="PID (paper, eq. 14-16)",
+    description="The paper's plain PID on δ − θ_h.",
+)
 CONTROLLERS.register(
     "transparent",
     ControllerInfo(
@@ -44,16 +55,6 @@ CONTROLLERS.register(
         "Disturbance observer cancels the rider torque and friction; the exact discrete handlebar "
         "model is inverted so θ_h lands on the bike's predicted δ (docs/haptic.md)."
     ),
-)
-CONTROLLERS.register(
-    "paper",
-    ControllerInfo(
-        uses_reference_preview=False,
-        uses_current=False,
-        gain_names=("kp", "ki", "kd", "derivative_filter_s", "output_limit_v"),
-    ),
-    label="PID (paper, eq. 14-16)",
-    description="The paper's plain PID on δ − θ_h.",
 )
 
 

@@ -39,8 +39,8 @@ def client(tmp_path_factory):
 
 def test_get_lists_the_registry_and_a_stable_loop(client):
     body = client.get("/api/controller").json()
-    assert body["kind"] == "transparent"  # the shipped default
-    assert [k["name"] for k in body["kinds"]] == ["transparent", "paper"]
+    assert body["kind"] == "paper"  # the shipped default (docs/haptic.md says why)
+    assert [k["name"] for k in body["kinds"]] == ["paper", "transparent"]
     assert body["loop_radius"] < 1.0 and body["closed_loop_poles"]
     assert body["stiffness_v_per_rad"] > 400.0  # stiffer than the PID's 100 V/rad
     assert body["transparency"]["window_s"] > 0
@@ -48,7 +48,7 @@ def test_get_lists_the_registry_and_a_stable_loop(client):
 
 def test_unstable_tuning_is_refused_with_the_poles_and_nothing_changes(client):
     before = client.get("/api/controller").json()
-    too_fast = {"dob_bandwidth_hz": 30.0, "tracking_time_constant_s": 0}
+    too_fast = {"kind": "transparent", "dob_bandwidth_hz": 30.0, "tracking_time_constant_s": 0}
     r = client.put("/api/controller", json=too_fast)
     assert r.status_code == 422
     body = r.json()
@@ -72,13 +72,14 @@ def test_switch_kind_and_back(client):
     assert client.app.state.console.sidecar()["controller"]["kind"] == "paper"
     r = client.put("/api/controller", json={"kind": "transparent", "dob_bandwidth_hz": 7.0})
     assert r.status_code == 200 and r.json()["dob_bandwidth_hz"] == 7.0
-    client.put("/api/controller", json={"dob_bandwidth_hz": 8.0})
+    assert r.json()["kind"] == "transparent"
+    client.put("/api/controller", json={"kind": "paper", "dob_bandwidth_hz": 8.0})
 
 
 def test_live_transparency_figure_reads_the_ring_in_run(tmp_path):
     """Lockstep console in RUN under a rider step: the figure is the RMS of δ − θ_h over the
     RUN samples of the window, computed from the ring on the reader's side."""
-    settings = load_settings(paths={"data_dir": tmp_path})
+    settings = load_settings(paths={"data_dir": tmp_path}, controller={"kind": "transparent"})
     console = Console(settings, lockstep=True, with_viewer=False)
     try:
         for _ in range(20):

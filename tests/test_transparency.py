@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from backend.settings import load_settings
 from core import controllers as ctl
 from core import handlebar as hb
 from core import pid
@@ -112,8 +113,9 @@ def test_gains_are_validated():
 
 
 def test_registry_lists_both_kinds_and_refuses_unknown():
-    assert ctl.CONTROLLERS.names() == ("transparent", "paper")
-    with pytest.raises(UnknownKindError, match="known: transparent, paper"):
+    assert ctl.CONTROLLERS.names() == ("paper", "transparent")
+    assert ctl.CONTROLLERS.default == "paper" == load_settings().controller.kind
+    with pytest.raises(UnknownKindError, match="known: paper, transparent"):
         ctl.design_bank("magic", PLANT, DT, pid.default_gains(), tr.default_transparency_gains())
 
 

@@ -17,7 +17,7 @@ const FIELDS = [
 ];
 
 const CONTROLLER_FIELDS = [
-  { name: "kind", label: "controller", kind: "select", options: ["transparent", "paper"] },
+  { name: "kind", label: "controller", kind: "select", options: ["paper", "transparent"] },
   { name: "tracking_time_constant_s", label: "T_e (tracking)", unit: "s" },
   { name: "dob_bandwidth_hz", label: "DOB bandwidth", unit: "Hz" },
   { name: "dob_order", label: "DOB order", kind: "select", options: ["2", "1"] },

@@ -17,12 +17,15 @@ def test_controller_kind_refusal_and_live_figure(page: Page, api: httpx.Client) 
     # the figure itself in RUN)
     expect(page.locator("#controller-transparency")).to_contain_text("not in RUN", timeout=5000)
     expect(page.locator("#controller-loop")).to_contain_text("largest |z|")
+    page.select_option("#controller-kind", "transparent")  # checked as it would drive
     page.fill("#controller-dob_bandwidth_hz", "30")
     page.fill("#controller-tracking_time_constant_s", "0")
     page.click("#controller-apply")
     expect(page.locator("#controller-form-error")).to_contain_text("unstable", timeout=10000)
     expect(page.locator("#controller-form-error")).to_contain_text("largest |z|")
-    assert api.get("/api/controller").json()["dob_bandwidth_hz"] == before["dob_bandwidth_hz"]
+    after = api.get("/api/controller").json()
+    assert after["dob_bandwidth_hz"] == before["dob_bandwidth_hz"]
+    assert after["kind"] == before["kind"]
     expect(page.locator("#controller-dob_bandwidth_hz")).to_have_value(
         f"{before['dob_bandwidth_hz']:g}", timeout=10000
     )
