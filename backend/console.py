@@ -409,6 +409,7 @@ class Console:
                 422,
                 closed_loop_poles=list(verdict.poles),
             )
+        self._loop_verdict = (design, verdict)  # the view of the design, if it is applied
         return list(verdict.poles)
 
     def set_controller(self, kind: str | None = None, **gains: Any) -> ControlDesign:

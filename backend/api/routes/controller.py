@@ -56,7 +56,7 @@ class ControllerUpdate(sc.Body):
     kind: Literal["transparent", "paper"] | None = None
     tracking_time_constant_s: float | None = Field(None, ge=0.0, le=1.0, allow_inf_nan=False)
     dob_bandwidth_hz: float | None = Field(None, gt=0.0, le=50.0, allow_inf_nan=False)
-    dob_order: Literal[1, 2] | None = None
+    dob_order: int | None = Field(None, ge=1, le=2, description="1: constant, 2: ramp")
     output_limit_v: float | None = Field(None, gt=0.0, le=1000.0, allow_inf_nan=False)
 
 
