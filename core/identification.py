@@ -1015,11 +1015,30 @@ def simulate_model(
     out_i = np.empty(n)
     out_stuck = np.empty(n, dtype=bool)
     w, i, th = float(omega0_rad_s), float(current0_a), float(theta0_rad)
+    has_friction = f_pos > 0.0 or f_neg > 0.0
+    # fast path: the whole piece without an event (most pieces), inline; else _advance
+    fast = [(tables, which, tables[0][0], tables[1][0]) for tables, which in pieces]
     for k in range(n):
         out_theta[k], out_omega[k], out_i[k] = th, w, i
         out_stuck[k] = w == 0.0 and -f_neg <= nkt * i <= f_pos
-        for tables, which in pieces:
+        for tables, which, row, e in fast:
             u = u_early[k] if which == "early" else u_late[k]
+            if w != 0.0:
+                a00, a01, b0u, b0s, a10, a11, b1u, b1s, a20, a21, b2u, b2s = row
+                ts = f_pos if w > 0.0 else -f_neg
+                w_new = a00 * w + a01 * i + b0u * u + b0s * ts
+                if not (has_friction and w_new * w <= 0.0):
+                    i, th = (
+                        a10 * w + a11 * i + b1u * u + b1s * ts,
+                        (th + a20 * w + a21 * i + b2u * u + b2s * ts),
+                    )
+                    w = w_new
+                    continue
+            elif -f_neg <= nkt * i <= f_pos:
+                i_new = e * i + (1.0 - e) * u / R
+                if -f_neg <= nkt * i_new <= f_pos:
+                    i = i_new
+                    continue
             w, i, th = _advance(w, i, th, u, tables, nkt, R, f_pos, f_neg)
     return ModelRun(angle_rad=out_theta, omega_rad_s=out_omega, current_a=out_i, stuck=out_stuck)
 
@@ -1061,6 +1080,7 @@ class OutputErrorOptions:
     include_inductance: bool = True
     diff_step: float = 1e-4
     max_nfev: int = 200
+    xtol: float = 1e-8  # relative step of the scaled parameters at which the fit stops
 
 
 def _oe_motor(motor: MotorConstants, include_inductance: bool) -> MotorConstants:
@@ -1070,7 +1090,7 @@ def _oe_motor(motor: MotorConstants, include_inductance: bool) -> MotorConstants
 
 MAX_DELAY_S = 0.035
 """Largest command→measurement delay the fit considers [s] (the issue asks for 0-30 ms)."""
-DELAY_GRID_S = tuple(0.005 * k for k in range(7))
+DELAY_GRID_S = tuple(0.0025 * k for k in range(13))
 """Delays tried for the start of the output-error fit (``J_eq`` and the delay are nearly
 interchangeable at low frequency, so a local fit from 0 would stop at ``d = 0``)."""
 
@@ -1116,9 +1136,10 @@ def output_error_fit(
         lower.append(0.0)
         upper.append(np.inf)
     if fit_delay:
-        x_start.append(d0)
-        lower.append(0.0)
-        upper.append(MAX_DELAY_S)
+        # fitted as d + dt: a relative finite-difference step then never vanishes at d = 0
+        x_start.append(d0 + dt)
+        lower.append(dt)
+        upper.append(MAX_DELAY_S + dt)
     x_start = np.array(x_start)
     scale = np.abs(x_start)
     if fit_delay:
@@ -1129,7 +1150,7 @@ def output_error_fit(
     def unpack(q: np.ndarray) -> tuple[float, float, float, float, float]:
         J, b, fp = q[0], q[1], q[2]
         fn = q[3] if fit_asymmetry else fp
-        d = q[-1] if fit_delay else d0
+        d = q[-1] - dt if fit_delay else d0
         return J, b, fp, fn, d
 
     def residual(x: np.ndarray) -> np.ndarray:
@@ -1150,12 +1171,14 @@ def output_error_fit(
         diff_step=options.diff_step,
         max_nfev=options.max_nfev,
         x_scale="jac",
+        xtol=options.xtol,
     )
     q = res.x * scale
     r = res.fun
-    G = res.jac / scale  # ∂θ_sim/∂x
-    cov_x, lag = _sandwich_covariance(G, r)
-    naive_x = _naive_std(G, r)
+    # covariance in the scaled parameters (well conditioned), then back to units
+    cov_scaled, lag = _sandwich_covariance(res.jac, r)
+    cov_x = cov_scaled * np.outer(scale, scale)
+    naive_x = _naive_std(res.jac, r) * scale
     # [J, β', f₊, f₋, d] → [J, β', β_s, Δ_s, d]
     k = q.size
     T = np.zeros((5, k))
@@ -1303,6 +1326,10 @@ def synthetic_run(
     p: Sequence[float],
     asymmetry_nm: float = 0.0,
     delay_s: float = 0.0,
+    *,
+    encoder_phase: float = 0.0,
+    white_noise_rad: float = 0.0,
+    seed: int = 0,
 ) -> SyntheticRun:
     """``run``'s voltage fed to the model ``p``; angle quantized like ``run``'s.
 
@@ -1322,7 +1349,12 @@ def synthetic_run(
     )
     q = angle_quantum(theta)
     # Only a coarse quantum is an encoder's; sub-nanoradian steps are float noise of clean data.
-    angle = q * np.round(sim.angle_rad / q) if q > 1e-9 else sim.angle_rad
+    angle = sim.angle_rad
+    if white_noise_rad > 0.0:  # the sensor's own noise beyond its quantum, as measured
+        angle = angle + white_noise_rad * np.random.default_rng(seed).standard_normal(angle.size)
+    if q > 1e-9:
+        phase = encoder_phase * q  # where the count boundaries lie
+        angle = q * np.round((angle + phase) / q) - phase
     return SyntheticRun(
         time_s=np.arange(u.size) * dt,
         voltage_v=u.copy(),
@@ -1332,32 +1364,56 @@ def synthetic_run(
     )
 
 
+SELF_CHECK_DRAWS = ((0.0, 11), (1.0 / 3.0, 12), (2.0 / 3.0, 13))
+"""(encoder phase in counts, noise seed) of the self-check's synthetic runs."""
+SELF_CHECK_T_FACTOR = 3.182 / 3.0
+"""Three draws estimate the spread: for ``±3 σ`` to hold the truth 95 % of the time the
+spread is scaled by ``t_{0.975, 3 dof} / 3`` (Student's t with three draws)."""
+
+
 def self_check(
     result: MethodResult,
     run: SampledRun,
     motor: MotorConstants,
     refit: Callable[[SampledRun], MethodResult],
+    white_noise_rad: float = 0.0,
 ) -> MethodResult:
-    """Measure the method's own bias at its estimate, and set the ``well_determined`` flags.
+    """Measure the method's own bias and spread at its estimate (a parametric bootstrap).
 
-    Simulates :func:`synthetic_run` from ``result.p`` (same voltage, same encoder quantum),
-    reruns the method (``refit``) on it and records ``p_check − result.p`` as
-    ``self_check_bias``: what the method gets wrong on data whose truth it knows. This catches
-    bias from the method's approximations (inter-sample error of the filtered regression,
-    friction events, unconverged adaptation) at this excitation and sample rate. It cannot
-    catch a rig that differs from the model (that is what the validation runs are for).
+    Simulates :func:`synthetic_run` from the estimate (same voltage, same encoder quantum at
+    two count phases, the data's white sensor noise) for each of :data:`SELF_CHECK_DRAWS`,
+    reruns the method (``refit``) on each and records the mean ``p_check − p`` as
+    ``self_check_bias`` and the draws' RMS in ``fit["self_check_rms_*"]``: what the method
+    gets wrong on data whose truth it knows, from its approximations (inter-sample error of
+    the filtered regression, friction events, unconverged adaptation) and from the sensor
+    (where the count boundaries fall). It cannot catch a rig that differs from the model
+    (that is the adequacy gate's and the validation runs' job).
     """
-    try:
-        synthetic = synthetic_run(run, motor, result.p, result.asymmetry_nm, result.delay_s)
-    except ValueError:  # the estimate is not a valid plant (β'_eq below back-EMF damping)
-        return result
-    check = refit(synthetic)
-    bias = check.p - result.p
-    extra_bias = np.array(
-        [check.asymmetry_nm - result.asymmetry_nm, check.delay_s - result.delay_s]
-    )
+    biases, extras = [], []
+    for phase, seed in SELF_CHECK_DRAWS:
+        try:
+            synthetic = synthetic_run(
+                run,
+                motor,
+                result.p,
+                result.asymmetry_nm,
+                result.delay_s,
+                encoder_phase=phase,
+                white_noise_rad=white_noise_rad,
+                seed=seed,
+            )
+        except ValueError:  # the estimate is not a valid plant (β'_eq below back-EMF damping)
+            return result
+        check = refit(synthetic)
+        biases.append(check.p - result.p)
+        extras.append([check.asymmetry_nm - result.asymmetry_nm, check.delay_s - result.delay_s])
+    biases_a, extras_a = np.array(biases), np.array(extras)
+    bias, extra_bias = biases_a.mean(axis=0), extras_a.mean(axis=0)
     fit = dict(result.fit)
-    fit["self_check_nrmse_angle"] = nrmse(synthetic.angle_rad, np.asarray(run.angle_rad))
+    for name, value in zip(PARAMETER_NAMES, np.sqrt(np.mean(biases_a**2, axis=0)), strict=True):
+        fit[f"self_check_rms_{name}"] = float(value)
+    fit["self_check_rms_asymmetry"] = float(np.sqrt(np.mean(extras_a[:, 0] ** 2)))
+    fit["self_check_rms_delay"] = float(np.sqrt(np.mean(extras_a[:, 1] ** 2)))
     return replace(
         result,
         self_check_bias=bias,
@@ -1652,6 +1708,10 @@ def identify_all(
                 saturation = found
                 data, output_error, floor, adequacy = candidate
     exclude = saturation.mask
+    q = angle_quantum(theta_all)
+    measured_white = float(output_error.fit["white_noise_rad"])
+    # sensor noise beyond what the quantum itself explains (analogue noise, jitter)
+    white_noise = measured_white if measured_white > 1.2 * q / math.sqrt(12.0) else 0.0
 
     def regressor(run: SampledRun, delay_s: float) -> Regressor:
         reg_options = replace(
@@ -1691,7 +1751,7 @@ def identify_all(
             continue
         result = output_error if method == "output-error" else refits[method](data)
         if options.self_check:
-            result = self_check(result, data, rig, refits[method])
+            result = self_check(result, data, rig, refits[method], white_noise)
         results[method] = assess(result, adequacy, floor, saturation)
     ordered = {m: results[m] for m in METHODS if m in results}
     default = DEFAULT_METHOD if DEFAULT_METHOD in ordered else next(iter(ordered))
@@ -1751,7 +1811,11 @@ def assess(
     """
     stat = np.asarray(result.std, dtype=float)
     bias = np.asarray(result.self_check_bias, dtype=float)
-    honest = np.sqrt(stat**2 + np.where(np.isfinite(bias), bias, 0.0) ** 2)
+    spread = np.array(
+        [result.fit.get(f"self_check_rms_{name}", math.nan) for name in PARAMETER_NAMES]
+    )
+    spread = SELF_CHECK_T_FACTOR * np.where(np.isfinite(spread), spread, 0.0)
+    honest = np.sqrt(stat**2 + spread**2)
     fit = dict(result.fit)
     for name, value in zip(PARAMETER_NAMES, stat, strict=True):
         fit[f"statistical_std_{name}"] = float(value)
@@ -1814,14 +1878,19 @@ def assess(
             )
     flags = tuple(name not in reasons for name in ("J_eq", "beta_eq_prime", "beta_s"))
     extra_flags = {name: name not in reasons for name in ("coulomb_pos", "coulomb_neg", "delay")}
+    friction_spread = SELF_CHECK_T_FACTOR * np.array(
+        [
+            result.fit.get("self_check_rms_beta_s", 0.0),
+            result.fit.get("self_check_rms_asymmetry", 0.0),
+        ]
+    )
     extra_honest = np.sqrt(
         np.asarray(result.extra_std, dtype=float) ** 2
-        + np.where(np.isfinite(result.extra_bias), result.extra_bias, 0.0) ** 2
+        + friction_spread[1] ** 2 * np.array([1, 0])
+        + (SELF_CHECK_T_FACTOR * result.fit.get("self_check_rms_delay", 0.0)) ** 2
+        * np.array([0, 1])
     )
-    friction_bias = np.array([bias[2], asym_bias])
-    friction_cov = np.asarray(result.friction_cov, dtype=float) + np.diag(
-        np.where(np.isfinite(friction_bias), friction_bias, 0.0) ** 2
-    )
+    friction_cov = np.asarray(result.friction_cov, dtype=float) + np.diag(friction_spread**2)
     return replace(
         result,
         std=honest,
