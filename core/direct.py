@@ -68,7 +68,9 @@ def matched_cutoff_hz(spec: ObserverSpec, dt: float, zeta: float = 0.7071) -> fl
     Notes
     -----
     ``H``'s step response has the envelope ``e^{−ζω_c t}/sqrt(1 − ζ²)``; it enters the spec's
-    band at ``T_s − dt`` (the same one-sample allowance as :meth:`ObserverSpec.decay_rate`)
+    band at ``T_d − dt``, ``T_d`` the observer's design time
+    (:meth:`ObserverSpec.design_settling_time_s`, the one-sample allowance of
+    :meth:`ObserverSpec.decay_rate`)
     when ``ζ ω_c = ln(1/(band sqrt(1 − ζ²))) / (T_s − dt)``. With ζ = 0.7071 the overshoot is
     4.3 %, inside the paper's 5 %: the two estimators are then compared at equal speed.
     """
@@ -77,7 +79,7 @@ def matched_cutoff_hz(spec: ObserverSpec, dt: float, zeta: float = 0.7071) -> fl
     if spec.settling_time_s <= 2.0 * dt:
         raise ValueError(f"settling_time_s = {spec.settling_time_s:g} s is not above two samples")
     sigma = math.log(1.0 / (spec.settling_band * math.sqrt(1.0 - zeta**2))) / (
-        spec.settling_time_s - dt
+        spec.design_settling_time_s(dt) - dt
     )
     return sigma / zeta / (2.0 * math.pi)
 

@@ -74,12 +74,18 @@ class ObserverSpec:
         The dominant pair is designed for ``overshoot_margin · overshoot``: the four-pole
         discrete response peaks a little above the continuous second-order formula (5.01 % at
         exactly ζ(5 %)), and model error adds to it.
+    settling_margin : float
+        The dominant pair is designed to settle in ``settling_margin · settling_time_s`` (at
+        least three samples): the spec is a bound, and a rider's 3 Hz input needs a faster
+        estimate than one that just makes it (issue 13: 3 Hz, 5 N m sine, RMS error 3.0 N m
+        designed at the bound, 0.9 at 0.3 of it; its noise 0.05 → 0.14 N m, bench).
     """
 
     settling_time_s: float = 0.2
     overshoot: float = 0.05
     settling_band: float = 0.02
     overshoot_margin: float = 0.8
+    settling_margin: float = 0.3
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.settling_time_s) and self.settling_time_s > 0.0):
@@ -90,6 +96,13 @@ class ObserverSpec:
             raise ValueError(f"settling_band must be in (0, 1), got {self.settling_band!r}")
         if not (math.isfinite(self.overshoot_margin) and 0.0 < self.overshoot_margin <= 1.0):
             raise ValueError(f"overshoot_margin must be in (0, 1], got {self.overshoot_margin!r}")
+        if not (math.isfinite(self.settling_margin) and 0.0 < self.settling_margin <= 1.0):
+            raise ValueError(f"settling_margin must be in (0, 1], got {self.settling_margin!r}")
+
+    def design_settling_time_s(self, dt: float) -> float:
+        """What the poles are placed for: ``settling_margin · T_s``, at least three samples
+        (never more than ``T_s``)."""
+        return min(self.settling_time_s, max(self.settling_margin * self.settling_time_s, 3 * dt))
 
     @property
     def damping_ratio(self) -> float:
@@ -113,7 +126,7 @@ class ObserverSpec:
             )
         zeta = self.damping_ratio
         return math.log(1.0 / (self.settling_band * math.sqrt(1.0 - zeta**2))) / (
-            self.settling_time_s - dt
+            self.design_settling_time_s(dt) - dt
         )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -36,10 +37,13 @@ def linear_run(p, tau_h, u, dt=DT, tau_sp=None):
 
 
 def test_matched_cutoff_meets_the_observer_spec_on_a_step():
-    """The SVF's own step response (envelope into the 2 % band at T_s − dt)."""
+    """The SVF's own step response (envelope into the 2 % band at T_d − dt, T_d the
+    observer's design time: 0.3 × 0.2 s)."""
     spec = ob.ObserverSpec()
     f_c = dr.matched_cutoff_hz(spec, DT)
-    assert 4.5 < f_c < 5.5
+    zeta = 0.7071
+    sigma = math.log(1 / (0.02 * math.sqrt(1 - zeta**2))) / (0.06 - DT)
+    assert f_c == pytest.approx(sigma / zeta / (2 * math.pi), rel=1e-9)  # 19.2 Hz
     d = dr.design_direct(LINEAR, DT, spec=spec)
     assert d.svf.cutoff_hz == pytest.approx(f_c)
     n, k0 = 150, 10
@@ -192,10 +196,11 @@ def test_observer_vs_direct_while_the_bar_moves_freely():
     assert not run["stuck"][late].any()
     e_obs = obs["rider_torque_nm"][late] - run["tau"][late]
     e_dir = dire["rider_torque_nm"][late] - run["tau"][late]
-    assert rms(e_obs) < 0.05 and rms(e_dir) < 0.05  # N m, of 10 N m
+    # N m, of 10 N m (designed 3.3× faster than the 0.2 s bound since issue 13: more noise)
+    assert rms(e_obs) < 0.1 and rms(e_dir) < 0.1
     # both smooth: the estimate's noise is far below the encoder's 0.2 N m per count-per-sample
-    assert jitter(obs["rider_torque_nm"][late]) < 0.05
-    assert jitter(dire["rider_torque_nm"][late]) < 0.05
+    assert jitter(obs["rider_torque_nm"][late]) < 0.1
+    assert jitter(dire["rider_torque_nm"][late]) < 0.1
 
 
 def test_while_stuck_neither_estimator_beats_the_friction_band():

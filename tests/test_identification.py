@@ -203,12 +203,21 @@ def test_output_error_with_the_papers_model_shows_the_inductance_bias():
     run = _run(plant, _paper_chirp, 30.0, noisy=False)
     motor = ide.MotorConstants.of(plant)
     paper_model = ide.output_error_fit(
-        run, motor, _truth(plant), ide.OutputErrorOptions(include_inductance=False)
+        run,
+        motor,
+        _truth(plant),
+        ide.OutputErrorOptions(include_inductance=False),
+        fit_delay=False,  # a free delay would take up the L/R lag (next assertion)
     )
     assert paper_model.p[0] == pytest.approx(
         plant.J_eq + plant.beta_eq * plant.L / plant.R, rel=0.03
     )
-    full = ide.output_error_fit(run, motor, 1.2 * _truth(plant))
+    # with the delay free, the neglected L/R = 1 ms lag shows as about that much delay
+    free = ide.output_error_fit(
+        run, motor, _truth(plant), ide.OutputErrorOptions(include_inductance=False)
+    )
+    assert 0.0002 < free.delay_s < 0.002
+    full = ide.output_error_fit(run, motor, 1.2 * _truth(plant), fit_delay=False)
     np.testing.assert_allclose(full.p, _truth(plant), rtol=1e-4)
 
 

@@ -109,8 +109,9 @@ def test_spec_maps_to_the_textbook_second_order_pair():
     s = np.log(poles[:2]) / DT
     assert -s[0].real / abs(s[0]) == pytest.approx(zeta, rel=1e-12)
     sigma = -s[0].real
-    # 2 % envelope reached at T_s − dt
-    assert math.exp(-sigma * (0.2 - DT)) / math.sqrt(1 - zeta**2) == pytest.approx(0.02)
+    # 2 % envelope reached at the design time − dt: 0.3 of the spec's 0.2 s (issue 13)
+    assert spec.design_settling_time_s(DT) == pytest.approx(0.06)
+    assert math.exp(-sigma * (0.06 - DT)) / math.sqrt(1 - zeta**2) == pytest.approx(0.02)
     assert sigma >= 20.0  # field notes: ζω_n ≥ 20 s⁻¹ for 0.2 s
     np.testing.assert_array_equal(poles[2:], [0.0, 0.0])
 

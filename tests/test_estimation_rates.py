@@ -1,0 +1,116 @@
+"""Rider-torque estimation at any rate, fast rider inputs, imperfect rigs (issue 13, items 1,
+2 and 6): the console's estimator bank (backend.control.blocks.build_estimators with the
+shipped settings) on runs of the rig simulator, the simulator's truth as the oracle."""
+
+import numpy as np
+import pytest
+
+from backend.control.blocks import (
+    ObserverConfig,
+    build_estimators,
+    estimators_initial,
+    estimators_step,
+)
+from backend.rigfile import default_plant, load_handlebar_toml
+from backend.settings import load_settings
+from core.rider import RiderProfile
+from core.rig_sim import RigImperfections, RigSimParams, rig_initial_state, rig_step
+
+PLANT = default_plant()
+SENSORS = load_handlebar_toml()
+SETTINGS = load_settings()
+
+
+def bank(dt, **kwargs):
+    obs = SETTINGS.observer
+    return build_estimators(
+        plant=PLANT,
+        dt=dt,
+        observer=ObserverConfig("luenberger", obs.settling_time_s, obs.overshoot, None),
+        sensors=SENSORS,
+        torque_random_walk_nm_per_sqrt_s=obs.torque_random_walk_nm_per_sqrt_s,
+        direct_cutoff_hz=SETTINGS.direct.derivative_cutoff_hz,
+        **kwargs,
+    )
+
+
+def replay(rate_hz, duration_s, rider, voltage_v=0.0, imperfections=None, **kw):
+    """Run the rig and the bank together, tick by tick as the console does."""
+    dt = 1.0 / rate_hz
+    p = RigSimParams(
+        plant=PLANT,
+        encoder_counts_per_rev=SENSORS.encoder_counts_per_rev,
+        current_noise_std_a=SENSORS.current_noise_std_a,
+        current_resolution_a=SENSORS.current_resolution_a,
+        voltage_limit_v=24.0,
+        current_limit_a=20.0,
+        imperfections=imperfections or RigImperfections(),
+    )
+    b = bank(dt, **kw)
+    rng = np.random.default_rng(2010)
+    state = rig_initial_state()
+    est_state = estimators_initial(b, 0.0, 0.0)
+    n = round(duration_s * rate_hz)
+    out = {k: np.empty(n) for k in ("t", "luenberger", "kalman", "direct", "truth", "stuck")}
+    held = 0.0
+    for k in range(n):
+        state, sample = rig_step(p, state, voltage_v, rider, dt, rng)
+        est_state, est = estimators_step(b, est_state, held, sample.angle_rad, sample.current_a)
+        held = voltage_v
+        out["t"][k] = sample.time_s
+        out["luenberger"][k] = est.luenberger.rider_torque_nm
+        out["kalman"][k] = est.kalman.rider_torque_nm
+        out["direct"][k] = est.direct.rider_torque_nm
+        out["truth"][k] = sample.rider_torque_nm
+        out["stuck"][k] = est.luenberger.stuck or est.kalman.stuck or est.direct.stuck
+    return out
+
+
+def rms_after(out, name, t0=0.5):
+    keep = out["t"] >= t0
+    return float(np.sqrt(np.mean((out[name][keep] - out["truth"][keep]) ** 2)))
+
+
+@pytest.mark.parametrize("rate_hz", [200.0, 1000.0])
+def test_a_steadily_moving_bar_is_never_flagged_stuck_at_high_rates(rate_hz):
+    """Issue 13: at 1 kHz a bar moving at 0.09 rad/s was flagged stuck for a whole second
+    (a 3-sample window is 3 ms there). The window is now 30 ms at every rate."""
+    u = (PLANT.beta_s + 0.05 * PLANT.beta_eq_prime) / PLANT.torque_per_volt  # 0.05 rad/s
+    out = replay(rate_hz, 2.0, RiderProfile("hands_off"), voltage_v=u)
+    assert not out["stuck"][out["t"] >= 0.5].any()
+
+
+RIDER_3HZ = RiderProfile("sine", torque_nm=5.0, frequency_hz=3.0, start_s=0.2)
+
+
+def test_three_hertz_rider_sine_within_1_nm():
+    """Issue 13: a 3 Hz, 5 N m rider sine: observer RMS 3.3 N m. The default estimator
+    (Luenberger, designed at 0.3 of the 0.2 s bound) must be within 1.0 N m at 100 Hz."""
+    assert rms_after(replay(100.0, 3.0, RIDER_3HZ), "luenberger") < 1.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap (issue 13 item 6): the Luenberger of the same spec tracks a 3 Hz rider "
+    "sine worse at 200 Hz (1.30 N m) and 1 kHz (1.56) than at 100 Hz (0.96), noise-free too "
+    "(the reduced observer's zeros move with dt); the Kalman does not (0.68 / 0.84 / 0.98)",
+)
+def test_three_hertz_rider_sine_no_worse_at_higher_rates():
+    at = {rate: rms_after(replay(rate, 3.0, RIDER_3HZ), "luenberger") for rate in (100.0, 1000.0)}
+    assert at[1000.0] <= at[100.0] * 1.05, at
+
+
+# The step spec (0.2 s in the 2 % band noise-free, < 5 %) at 100 Hz, 200 Hz and 1 kHz with
+# the default design: tests/test_observer.py::test_error_poles_are_the_designed_ones_and_...
+
+
+def test_estimators_use_the_identified_delay_and_friction_by_direction():
+    """A rig 5 ms late with 1.9 / 1.5 N m friction: the bank designed with them (what
+    `estimate` does with PARAMS.json's delay_s, coulomb_pos_nm, coulomb_neg_nm) beats the
+    one that ignores them, on a rider sine."""
+    rider = RiderProfile("sine", torque_nm=5.0, frequency_hz=1.0, start_s=0.2)
+    imp = RigImperfections(measurement_latency_s=0.005, coulomb_pos_nm=1.9, coulomb_neg_nm=1.5)
+    naive = replay(100.0, 4.0, rider, imperfections=imp)
+    aware = replay(100.0, 4.0, rider, imperfections=imp, coulomb_nm=(1.9, 1.5), delay_s=0.005)
+    for name in ("luenberger", "kalman"):
+        assert rms_after(aware, name) < rms_after(naive, name), name
