@@ -32,6 +32,14 @@ piece, true for time constants ≥ 1 ms against a 0.25 ms step.)
 
 With ``β_s = 0`` no events exist and the simulator is the exact discrete linear model.
 
+Steering lock
+-------------
+A real handlebar has a mechanical end stop at ``±steering_lock_rad`` (inelastic: the bar stops
+dead there). Reaching it is a third event, located by the same bisection; the bar then rests
+against the stop for as long as the net torque ``N_1 k_t i + τ_h`` pushes it outwards or
+inwards by less than ``β_s`` (the stop takes any outward torque; its reaction is counted in
+``friction_torque_nm``). ``inf`` (the default) means no lock.
+
 Drive current limit
 -------------------
 An ideal cycle-by-cycle limiter: over every integration piece the applied voltage is the
@@ -194,6 +202,8 @@ class RigSimParams:
         Drive current limit [A].
     internal_dt_s : float
         Internal step [s]; ``L/R ≈ 1 ms``, so 0.25 ms keeps the held rider torque accurate.
+    steering_lock_rad : float
+        Mechanical end stop at ``±`` this [rad]; ``inf``: none.
     imperfections : RigImperfections
         Latency, friction asymmetry, offsets, sensor kind (default: none).
     """
@@ -205,6 +215,7 @@ class RigSimParams:
     voltage_limit_v: float
     current_limit_a: float
     internal_dt_s: float = 2.5e-4
+    steering_lock_rad: float = math.inf
     imperfections: RigImperfections = RigImperfections()
 
     def __post_init__(self) -> None:
@@ -221,6 +232,9 @@ class RigSimParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be positive and finite, got {value!r}")
+        lock = self.steering_lock_rad
+        if isinstance(lock, bool) or not isinstance(lock, int | float) or not lock > 0.0:
+            raise ValueError(f"steering_lock_rad must be positive (inf: none), got {lock!r}")
         if not isinstance(self.imperfections, RigImperfections):
             raise ValueError("imperfections must be a RigImperfections")
         _kernel(self.plant, float(self.internal_dt_s))  # design at configuration time
@@ -275,7 +289,7 @@ class RigSample:
 class SimulatorConstants(Protocol):
     """The sensor and drive constants :func:`rig_sim_params_from_config` reads.
 
-    ``backend.rigfile.HandlebarConfig`` has them; core does not import backend.
+    ``backend.rigfile.HandlebarConfig`` has them; core does not import backend. Read-only.
     """
 
     encoder_counts_per_rev: int
@@ -283,6 +297,7 @@ class SimulatorConstants(Protocol):
     current_resolution_a: float
     voltage_limit_v: float
     current_limit_a: float
+    steering_lock_rad: float
     imperfections: RigImperfections | None  # None: the ideal rig
 
 
@@ -302,6 +317,7 @@ def rig_sim_params_from_config(
         voltage_limit_v=float(cfg.voltage_limit_v),
         current_limit_a=float(cfg.current_limit_a),
         internal_dt_s=float(internal_dt_s),
+        steering_lock_rad=float(cfg.steering_lock_rad),
         imperfections=imperfections if imperfections is not None else RigImperfections(),
     )
 
@@ -362,6 +378,7 @@ def rig_step(
     rider: RiderProfile,
     dt: float,
     rng: np.random.Generator,
+    offset_nm: float = 0.0,
 ) -> tuple[RigSimState, RigSample]:
     """Advance the rig by one sample ``dt`` with ``voltage_v`` held; return state and sample.
 
@@ -379,6 +396,9 @@ def rig_step(
         Sample length [s].
     rng : numpy.random.Generator
         Source of the current-sensor noise (one normal draw per sample).
+    offset_nm : float
+        Rider torque added to the profile's, held over the sample (the balancing rider,
+        :func:`core.rider.balance_torque`) [N m].
 
     Returns
     -------
@@ -397,6 +417,9 @@ def rig_step(
         raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
     if not isinstance(rider, RiderProfile):
         raise ValueError(f"rider must be a RiderProfile, got {type(rider).__name__}")
+    offset_nm = float(offset_nm)
+    if not math.isfinite(offset_nm):
+        raise ValueError(f"offset_nm must be finite, got {offset_nm!r}")
     plant = p.plant
     n, kern = _kernel_for(plant, p.internal_dt_s, float(dt))
     h = kern.h
@@ -415,6 +438,7 @@ def rig_step(
     has_friction = f_pos > 0.0 or f_neg > 0.0
     offset = imp.torque_offset_nm
     latency = imp.measurement_latency_s
+    lock = p.steering_lock_rad
     nkt = plant.N_1 * plant.k_t
     R = plant.R
     vmax = p.voltage_limit_v
@@ -432,7 +456,7 @@ def rig_step(
     rider_int = friction_int = voltage_int = 0.0
     tau_h = 0.0
     for k in range(n):
-        tau_h = rider_torque(rider, t0 + k * h, theta, omega)
+        tau_h = rider_torque(rider, t0 + k * h, theta, omega) + offset_nm
         tau_ext = tau_h + offset  # what acts on the bar besides motor and friction
         remaining = full
         level = BISECTION_LEVELS
@@ -440,9 +464,11 @@ def rig_step(
         while remaining > 0:
             j = min(level, remaining.bit_length() - 1)
             ticks = 1 << j
+            # against the end stop: +1 / -1, else 0 (the stop takes any outward torque)
+            side = (1.0 if theta > 0.0 else -1.0) if abs(theta) >= lock else 0.0
             if omega == 0.0:
                 net = nkt * i + tau_ext
-                stuck = has_friction and -f_neg <= net <= f_pos
+                stuck = _held(net, side, f_pos, f_neg)
                 direction = 1.0 if net >= 0.0 else -1.0
             else:
                 stuck = False
@@ -456,7 +482,7 @@ def rig_step(
                 i_ss = u / R
                 i_new = e * i + one_minus_e * i_ss
                 net_new = nkt * i_new + tau_ext
-                event = not (-f_neg <= net_new <= f_pos)  # break-away inside this piece
+                event = not _held(net_new, side, f_pos, f_neg)  # break-away in this piece
                 if not event or j == 0:
                     friction_int += (nkt * (i_ss + (i - i_ss) * m) + tau_ext) * ticks
                     i = i_new
@@ -470,9 +496,14 @@ def rig_step(
                 hi = (imax - i_free) / b11
                 u = min(max(min(max(u_cmd, lo), hi), -vmax), vmax)
                 omega_new = a00 * omega + a01 * i + b00 * tau_ext + b01 * u + b02 * tau_sp
-                event = has_friction and omega_new * direction <= 0.0  # velocity zero inside
+                theta_new = theta + a20 * omega + a21 * i + b20 * tau_ext + b21 * u + b22 * tau_sp
+                event = (has_friction and omega_new * direction <= 0.0) or (  # velocity zero
+                    abs(theta_new) > lock and theta_new * direction > 0.0  # reaches the stop
+                )
                 if not event or j == 0:
-                    theta += a20 * omega + a21 * i + b20 * tau_ext + b21 * u + b22 * tau_sp
+                    if abs(theta_new) > lock and theta_new * direction > 0.0:
+                        theta_new = math.copysign(lock, theta_new)  # the stop: dead, inelastic
+                    theta = theta_new
                     i = i_free + b11 * u
                     omega = 0.0 if event else omega_new
                     friction_int += tau_sp * ticks
@@ -495,7 +526,8 @@ def rig_step(
             history.append((t0 + (k + 1) * h, theta, omega, i))
 
     net_end = nkt * i + tau_h + offset
-    stuck_end = omega == 0.0 and -f_neg <= net_end <= f_pos
+    side = (1.0 if theta > 0.0 else -1.0) if abs(theta) >= lock else 0.0
+    stuck_end = omega == 0.0 and _held(net_end, side, f_pos, f_neg)
     t1 = t0 + dt
     if latency > 0.0:
         history = _trim_history(history, t1 - latency)
@@ -527,6 +559,19 @@ def rig_step(
         history=tuple(history),
     )
     return state, sample
+
+
+def _held(net_nm: float, side: float, f_pos: float, f_neg: float) -> bool:
+    """At rest, does the bar stay put under the net torque ``net_nm``?
+
+    Free (``side = 0``): while static friction can cancel it, ``-f_neg ≤ net ≤ f_pos`` (dry
+    friction by direction of the break-away). Against the end stop at ``side = ±1``: the stop
+    takes any outward torque, friction the inward one up to its level, i.e. ``net ≥ -f_neg`` on
+    the positive stop and ``net ≤ f_pos`` on the negative one.
+    """
+    if side == 0.0:
+        return (f_pos > 0.0 or f_neg > 0.0) and -f_neg <= net_nm <= f_pos
+    return net_nm >= -f_neg if side > 0.0 else net_nm <= f_pos
 
 
 def _trim_history(history: list, t_seen: float) -> list:

@@ -32,7 +32,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from backend.cli.simulate import simulate_run_columns
 from backend.control.blocks import (
     ControlDesign,
     estimators_initial,
@@ -42,6 +41,7 @@ from backend.control.identification_analysis import motor_constants
 from backend.rigfile import HandlebarConfig, RigConstants
 from backend.runio import RunData
 from backend.settings import Settings
+from backend.simulation_runs import simulate_run_columns
 from core import friction as fr
 from core import identification as ident
 from core import observer as ob
@@ -286,7 +286,7 @@ def identification_study(
     """
     dt = 1.0 / rate_hz
     seed = sensors.seed
-    specs = {
+    specs: dict[str, tuple[signals.SignalSpec, float]] = {
         IDENTIFICATION_RUN: (signals.IDENTIFICATION_CHIRP, signals.IDENTIFICATION_CHIRP.duration_s),
         "validation_chirp": (signals.VALIDATION_CHIRP, signals.VALIDATION_CHIRP.duration_s),
         "validation_rectangle": (signals.VALIDATION_RECTANGLE, RECTANGLE_DURATION_S),
@@ -450,6 +450,7 @@ def closed_loop_step(
         try:
 
             def tick() -> tuple[object, object]:
+                console.heartbeat("report")  # this script is the operator: it holds the lease
                 console.rig.advance()  # type: ignore[attr-defined]
                 sample = console.runtime.tick()
                 return sample, console.rig.drive.last_sample  # type: ignore[attr-defined]

@@ -26,6 +26,7 @@ from cantools.database.can import Message as DbcMessage
 from cantools.database.namedsignalvalue import NamedSignalValue
 
 from backend.paths import config_dir
+from backend.rig.base import DriveFault
 
 COUNTER_MODULO = 16  # profile 2: 4-bit counter
 
@@ -53,6 +54,25 @@ class DriveFaultFlag(enum.IntFlag):
     COMMAND_RANGE = 0x08  # a command outside the DBC range was dropped
     INTERNAL_ERROR = 0x10  # the drive itself failed (output zero)
     ESTOP_CHECKSUM = 0x20  # an e-stop frame with a bad CRC was received (and still obeyed)
+
+
+# The one place the bits meet the typed faults the loop sees.
+DRIVE_FAULT_OF_FLAG: dict[DriveFaultFlag, DriveFault] = {
+    DriveFaultFlag.OVERCURRENT: DriveFault.OVERCURRENT,
+    DriveFaultFlag.COMMAND_CHECKSUM: DriveFault.COMMAND_CHECKSUM,
+    DriveFaultFlag.COMMAND_COUNTER: DriveFault.COMMAND_COUNTER,
+    DriveFaultFlag.COMMAND_RANGE: DriveFault.COMMAND_RANGE,
+    DriveFaultFlag.INTERNAL_ERROR: DriveFault.INTERNAL_ERROR,
+    DriveFaultFlag.ESTOP_CHECKSUM: DriveFault.ESTOP_CHECKSUM,
+}
+
+
+def drive_faults(flags: int) -> frozenset[DriveFault]:
+    """The typed faults of a ``FaultFlags`` byte (an unknown bit is ``DriveFault.UNKNOWN``)."""
+    out = {fault for bit, fault in DRIVE_FAULT_OF_FLAG.items() if flags & bit}
+    if flags & ~sum(DRIVE_FAULT_OF_FLAG):
+        out.add(DriveFault.UNKNOWN)
+    return frozenset(out)
 
 
 DRIVE_STATES = ("init", "disabled", "enabled", "estop", "watchdog", "fault")
@@ -168,9 +188,12 @@ class Codec:
     def __init__(self, dbc_path: str | Path | None = None) -> None:
         path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
         try:
-            self.db = cantools.database.load_file(str(path), strict=True)
+            db = cantools.database.load_file(str(path), strict=True)
         except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
             raise ValueError(f"{path}: cannot load DBC: {exc}") from None
+        if not isinstance(db, cantools.database.can.Database):
+            raise ValueError(f"{path}: not a CAN database (a DBC is expected)")
+        self.db = db
         self._messages: dict[FrameName, DbcMessage] = {}
         self._data_ids: dict[FrameName, int] = {}
         self._by_id: dict[int, FrameName] = {}
@@ -302,7 +325,10 @@ class Codec:
             raise FrameFormatError(
                 f"{name.value}: {len(data)} bytes, the DBC says {message.length}"
             )
-        values = message.decode(data, decode_choices=True, scaling=True)
+        decoded = message.decode(data, decode_choices=True, scaling=True)
+        if not isinstance(decoded, dict):  # container frames only; the DBC has none
+            raise FrameFormatError(f"{name.value}: not a plain signal frame")
+        values: dict[str, Any] = decoded
         counter = int(values[_counter_signal(name)])
         crc_ok = data[0] == self.crc(name, data)
         return Decoded(
