@@ -477,12 +477,18 @@ def _estimate_from_json(
     if missing:
         raise InputError(path, f"missing key {missing[0]!r} in {where}")
 
-    def number(key: str, *, positive: bool, nullable: bool) -> float | None:
+    def optional(key: str, *, positive: bool) -> float | None:
+        return None if obj.get(key) is None else number(key, positive=positive)
+
+    def number(key: str, *, positive: bool) -> float:
         value = obj.get(key)
-        if value is None and nullable:
-            return None
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
-        ok = ok and math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)
+        ok = (
+            isinstance(value, int | float)
+            and not isinstance(value, bool)
+            and math.isfinite(value)
+            and (value > 0.0 if positive else value >= 0.0)
+        )
+        nullable = key not in VALUE_KEYS
         if not ok:
             kind = "a positive" if positive else "a non-negative"
             extra = " or null" if nullable else ""
@@ -491,7 +497,7 @@ def _estimate_from_json(
                 f"{where}: {key} must be {kind} finite number{extra}, got {_plain(value)}",
                 _json_line(text, key),
             )
-        return float(value)
+        return float(value)  # type: ignore[arg-type]
 
     well = obj.get("well_determined", {})
     if (
@@ -518,7 +524,7 @@ def _estimate_from_json(
             f"{where}: {REASONS_KEY} must map parameter keys to text",
             _json_line(text, REASONS_KEY),
         )
-    delay = number("delay_s", positive=False, nullable=True)
+    delay = optional("delay_s", positive=False)
     if delay is not None and delay > 0.1:
         raise InputError(
             path,
@@ -526,20 +532,20 @@ def _estimate_from_json(
             _json_line(text, "delay_s"),
         )
     return ParamsEstimate(
-        inertia_kg_m2=number("inertia_kg_m2", positive=True, nullable=False),
-        viscous_nm_s_per_rad=number("viscous_nm_s_per_rad", positive=False, nullable=False),
-        coulomb_nm=number("coulomb_nm", positive=False, nullable=False),
-        inertia_std_kg_m2=number("inertia_std_kg_m2", positive=False, nullable=True),
-        viscous_std_nm_s_per_rad=number("viscous_std_nm_s_per_rad", positive=False, nullable=True),
-        coulomb_std_nm=number("coulomb_std_nm", positive=False, nullable=True),
+        inertia_kg_m2=number("inertia_kg_m2", positive=True),
+        viscous_nm_s_per_rad=number("viscous_nm_s_per_rad", positive=False),
+        coulomb_nm=number("coulomb_nm", positive=False),
+        inertia_std_kg_m2=optional("inertia_std_kg_m2", positive=False),
+        viscous_std_nm_s_per_rad=optional("viscous_std_nm_s_per_rad", positive=False),
+        coulomb_std_nm=optional("coulomb_std_nm", positive=False),
         well_determined={key: bool(well.get(key, False)) for key in FLAG_KEYS},
         fit=dict(fit),
-        coulomb_pos_nm=number("coulomb_pos_nm", positive=False, nullable=True),
-        coulomb_neg_nm=number("coulomb_neg_nm", positive=False, nullable=True),
+        coulomb_pos_nm=optional("coulomb_pos_nm", positive=False),
+        coulomb_neg_nm=optional("coulomb_neg_nm", positive=False),
         delay_s=delay if delay is not None else 0.0,
-        coulomb_pos_std_nm=number("coulomb_pos_std_nm", positive=False, nullable=True),
-        coulomb_neg_std_nm=number("coulomb_neg_std_nm", positive=False, nullable=True),
-        delay_std_s=number("delay_std_s", positive=False, nullable=True),
+        coulomb_pos_std_nm=optional("coulomb_pos_std_nm", positive=False),
+        coulomb_neg_std_nm=optional("coulomb_neg_std_nm", positive=False),
+        delay_std_s=optional("delay_std_s", positive=False),
         not_well_determined_because=dict(reasons),
     )
 

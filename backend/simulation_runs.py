@@ -3,13 +3,19 @@ studies and the identification bench use it)."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from core.rider import RiderProfile
+    from core.rig_sim import RigSimParams
 
 
 def simulate_run_columns(
-    rig_sim_params: object,
+    rig_sim_params: RigSimParams,
     voltage_v: np.ndarray,
-    rider: object,
+    rider: RiderProfile,
     dt: float,
     seed: int,
 ) -> dict[str, np.ndarray]:

@@ -453,7 +453,7 @@ class MethodResult:
     self_check_bias: np.ndarray
     unconverged: np.ndarray
     well_determined: tuple[bool, bool, bool]
-    fit: Mapping[str, float]
+    fit: Mapping[str, Any]  # floats, ints, bools and the saturation source's name
     history: ConvergenceHistory | None = None
     asymmetry_nm: float = 0.0
     delay_s: float = 0.0
@@ -1015,6 +1015,7 @@ def simulate_model(
     padded = np.concatenate([np.zeros(whole + 1), u_all])
     u_late = padded[1 : n + 1].tolist()  # u_{k-m}
     u_early = padded[:n].tolist()  # u_{k-m-1}
+    pieces: list[tuple[tuple[list[tuple[float, ...]], list[float]], str | None]]
     if frac == 0.0:
         pieces = [(_tables(plant, dt), None)]
     else:
@@ -1104,7 +1105,7 @@ DELAY_GRID_S = tuple(0.0025 * k for k in range(13))
 interchangeable at low frequency, so a local fit from 0 would stop at ``d = 0``)."""
 
 
-def _clean_p0(p0: Sequence[float]) -> np.ndarray:
+def _clean_p0(p0: Sequence[float] | np.ndarray) -> np.ndarray:
     """``[J, β', β_s, Δ_s, d]`` from a 3-, 4- or 5-vector (missing: 0)."""
     out = np.zeros(5)
     v = np.asarray(p0, dtype=float)
@@ -1137,23 +1138,23 @@ def output_error_fit(
     fp0 = max(start[2] + start[3], 1e-3)
     fn0 = max(start[2] - start[3], 1e-3)
     d0 = min(max(start[4], 0.0), MAX_DELAY_S) if fit_delay else max(start[4], 0.0)
-    x_start = [J0, b0, fp0]
-    lower = [1e-6, sim_motor.back_emf_damping * (1.0 + 1e-9), 0.0]
-    upper = [np.inf, np.inf, np.inf]
+    start_list = [J0, b0, fp0]
+    lower_list = [1e-6, sim_motor.back_emf_damping * (1.0 + 1e-9), 0.0]
+    upper_list = [np.inf, np.inf, np.inf]
     if fit_asymmetry:
-        x_start.append(fn0)
-        lower.append(0.0)
-        upper.append(np.inf)
+        start_list.append(fn0)
+        lower_list.append(0.0)
+        upper_list.append(np.inf)
     if fit_delay:
         # fitted as d + dt: a relative finite-difference step then never vanishes at d = 0
-        x_start.append(d0 + dt)
-        lower.append(dt)
-        upper.append(MAX_DELAY_S + dt)
-    x_start = np.array(x_start)
+        start_list.append(d0 + dt)
+        lower_list.append(dt)
+        upper_list.append(MAX_DELAY_S + dt)
+    x_start = np.array(start_list)
     scale = np.abs(x_start)
     if fit_delay:
         scale[-1] = dt  # the delay's natural unit
-    lower, upper = np.array(lower), np.array(upper)
+    lower, upper = np.array(lower_list), np.array(upper_list)
     x0_state = _initial_state(theta, current, dt)
 
     def unpack(q: np.ndarray) -> tuple[float, float, float, float, float]:
@@ -1332,7 +1333,7 @@ class SyntheticRun:
 def synthetic_run(
     run: SampledRun,
     motor: MotorConstants,
-    p: Sequence[float],
+    p: Sequence[float] | np.ndarray,
     asymmetry_nm: float = 0.0,
     delay_s: float = 0.0,
     *,
@@ -1820,7 +1821,7 @@ def assess(
     """
     stat = np.asarray(result.std, dtype=float)
     bias = np.asarray(result.self_check_bias, dtype=float)
-    spread = np.array(
+    spread: np.ndarray = np.array(
         [result.fit.get(f"self_check_rms_{name}", math.nan) for name in PARAMETER_NAMES]
     )
     spread = SELF_CHECK_T_FACTOR * np.where(np.isfinite(spread), spread, 0.0)

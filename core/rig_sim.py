@@ -292,13 +292,20 @@ class SimulatorConstants(Protocol):
     ``backend.rigfile.HandlebarConfig`` has them; core does not import backend. Read-only.
     """
 
-    encoder_counts_per_rev: int
-    current_noise_std_a: float
-    current_resolution_a: float
-    voltage_limit_v: float
-    current_limit_a: float
-    steering_lock_rad: float
-    imperfections: RigImperfections | None  # None: the ideal rig
+    @property
+    def encoder_counts_per_rev(self) -> int: ...
+    @property
+    def current_noise_std_a(self) -> float: ...
+    @property
+    def current_resolution_a(self) -> float: ...
+    @property
+    def voltage_limit_v(self) -> float: ...
+    @property
+    def current_limit_a(self) -> float: ...
+    @property
+    def steering_lock_rad(self) -> float: ...
+    @property
+    def imperfections(self) -> RigImperfections | None: ...  # None: the ideal rig
 
 
 def rig_sim_params_from_config(

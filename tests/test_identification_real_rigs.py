@@ -12,7 +12,7 @@ and the Monte Carlo coverage with many repeats.
 import numpy as np
 import pytest
 
-from backend.cli.simulate import simulate_run_columns
+from backend.simulation_runs import simulate_run_columns
 from core import identification as ide
 from core import signals
 from core.handlebar import HandlebarParams

@@ -18,8 +18,13 @@ import dataclasses
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from backend.rigfile import RigConstants
+    from core.identification import MethodResult
 
 NAME = "identify"
 HELP = "identify J_eq, beta'_eq, beta_s from a voltage-driven RUN.csv; write PARAMS.json"
@@ -111,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def non_physical(result: object, rig: object) -> str:
+def non_physical(result: MethodResult, rig: RigConstants) -> str:
     """Why a result cannot be applied (``""``: it can): what ``estimate`` would refuse."""
     p = np.asarray(result.p, dtype=float)
     if not np.all(np.isfinite(p)) or not math.isfinite(result.delay_s):

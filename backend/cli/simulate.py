@@ -29,6 +29,7 @@ import numpy as np
 from backend.simulation_runs import simulate_run_columns
 
 if TYPE_CHECKING:
+    from backend.rigfile import HandlebarConfig
     from core.rider import RiderProfile
 
 NAME = "simulate"
@@ -172,7 +173,7 @@ def _override_value(text: str) -> object:
         return text.strip()
 
 
-def apply_rig_sim_overrides(table: object, overrides: list[str]) -> object:
+def apply_rig_sim_overrides(table: HandlebarConfig, overrides: list[str]) -> HandlebarConfig:
     """``table`` (a HandlebarConfig) with ``KEY=VALUE`` overrides of its simulated-rig
     constants; raises UsageError naming a bad key or value."""
     from dataclasses import asdict
@@ -196,7 +197,8 @@ def apply_rig_sim_overrides(table: object, overrides: list[str]) -> object:
             bad = isinstance(value, bool) or not isinstance(value, float) or not value > 0.0
             if bad and not floor_ok:
                 raise UsageError(f"--rig-sim {key} must be a positive number, got {raw!r}")
-            simulator[key] = int(value) if key == "encoder_counts_per_rev" else value
+            number = float(value) if isinstance(value, float) else 0.0
+            simulator[key] = int(number) if key == "encoder_counts_per_rev" else number
         elif key in IMPERFECTION_KEYS:
             imperfect[key] = value
         else:
@@ -212,7 +214,7 @@ def apply_rig_sim_overrides(table: object, overrides: list[str]) -> object:
             )
         except InputError as exc:
             raise UsageError(str(exc)) from None
-    return dc_replace(table, **simulator)
+    return dc_replace(table, **simulator)  # type: ignore[arg-type]
 
 
 def _rig_path_beside(out: Path) -> Path:

@@ -490,8 +490,11 @@ class ControlRuntime:
         cap = self._capture
         if cap is not None:
             self.events.append(
-                "identification_end", f"identification {cap.run_id}: excitation done",
-                self.status.time_s, run_id=cap.run_id, outcome="done",
+                "identification_end",
+                f"identification {cap.run_id}: excitation done",
+                self.status.time_s,
+                run_id=cap.run_id,
+                outcome="done",
             )
         self._plan = None
         self._capture = None
@@ -506,8 +509,11 @@ class ControlRuntime:
             self._capture.aborted = why
             cap = self._capture
             self.events.append(
-                "identification_end", f"identification {cap.run_id} aborted: {why}",
-                self.status.time_s, run_id=cap.run_id, outcome="aborted",
+                "identification_end",
+                f"identification {cap.run_id} aborted: {why}",
+                self.status.time_s,
+                run_id=cap.run_id,
+                outcome="aborted",
             )
             self._plan = None
             self._capture = None
@@ -615,7 +621,9 @@ class ControlRuntime:
             self._ident_index = 0
             self._mode = Mode.IDENTIFY
             self.events.append(
-                "identification_start", f"identification {c.plan.run_id} started", t,
+                "identification_start",
+                f"identification {c.plan.run_id} started",
+                t,
                 run_id=c.plan.run_id,
             )
             return "started"

@@ -384,7 +384,12 @@ class SimDrive:
         dt = self.config.period_s
         try:
             self._state, sample = rig_step(
-                self.params, self._state, voltage, self._rider, dt, self._rng,
+                self.params,
+                self._state,
+                voltage,
+                self._rider,
+                dt,
+                self._rng,
                 offset_nm=self._balance_torque(),
             )
         except Exception as exc:  # a simulator failure is a drive fault, not a dead drive
