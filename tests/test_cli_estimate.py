@@ -168,7 +168,14 @@ def test_round_trip_with_countersteer_simulate(tmp_path, capsys):
     # the simulator's truth in row k is the torque over [t_k, t_k+1): what row k+1 estimates
     truth = np.concatenate([[0.0], data.extras["rider_torque_true_nm"][:-1]])
     step_row = int(np.argmax(truth > 5.0))
-    settled = slice(step_row + 40, None)  # 0.4 s after the step; the bar slides, moving
+    # 0.4 s after the step the bar slides, moving, until the steering lock stops it (then
+    # the lock holds the rider's torque, which no estimator can see)
+    from backend.rigfile import load_handlebar_toml
+
+    lock = load_handlebar_toml().steering_lock_rad
+    free = np.abs(data.extras["true_angle_rad"]) < 0.98 * lock
+    settled = (np.arange(len(truth)) >= step_row + 40) & free
+    assert settled.sum() > 20
     for name in ("rider_torque_nm", "rider_torque_direct_nm", "rider_torque_kalman_nm"):
         error = est[name][settled] - truth[settled]
         assert np.sqrt(np.mean(error**2)) < 0.3  # N m
