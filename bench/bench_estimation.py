@@ -312,6 +312,91 @@ def linear_step_table() -> list[str]:
     return lines
 
 
+def _bank(dt: float, **kwargs):
+    from backend.control.blocks import ObserverConfig, build_estimators
+
+    obs = _SETTINGS.observer
+    return build_estimators(
+        plant=PLANT,
+        dt=dt,
+        observer=ObserverConfig("luenberger", obs.settling_time_s, obs.overshoot, None),
+        sensors=_SENSORS,
+        torque_random_walk_nm_per_sqrt_s=obs.torque_random_walk_nm_per_sqrt_s,
+        direct_cutoff_hz=_SETTINGS.direct.derivative_cutoff_hz,
+        **kwargs,
+    )
+
+
+def _bank_replay(rate_hz, duration_s, rider, voltage_v=0.0, imperfections=None, **kwargs):
+    """The console's estimator bank and the rig, tick by tick (as the live loop runs them)."""
+    from backend.control.blocks import estimators_initial, estimators_step
+    from core.rig_sim import RigImperfections
+
+    dt = 1.0 / rate_hz
+    p = dataclasses.replace(rig(), imperfections=imperfections or RigImperfections())
+    b = _bank(dt, **kwargs)
+    rng = np.random.default_rng(SEED)
+    state = rig_initial_state()
+    est_state = estimators_initial(b, 0.0, 0.0)
+    n = round(duration_s * rate_hz)
+    names = ("luenberger", "kalman", "direct")
+    out = {k: np.empty(n) for k in ("t", "truth", "stuck", *names)}
+    held = 0.0
+    for k in range(n):
+        state, sample = rig_step(p, state, voltage_v, rider, dt, rng)
+        est_state, est = estimators_step(b, est_state, held, sample.angle_rad, sample.current_a)
+        held = voltage_v
+        out["t"][k], out["truth"][k] = sample.time_s, sample.rider_torque_nm
+        out["stuck"][k] = est.luenberger.stuck
+        for name in names:
+            out[name][k] = getattr(est, name).rider_torque_nm
+    return out
+
+
+def issue13_rows() -> list[str]:
+    """Rates, a fast rider, and an imperfect rig with the bank designed with and without
+    the identified delay and friction by direction (issue 13)."""
+    from core.rig_sim import RigImperfections
+
+    def rms(out, name):
+        keep = out["t"] >= 0.5
+        return _rms(out[name][keep] - out["truth"][keep])
+
+    sine3 = RiderProfile("sine", torque_nm=5.0, frequency_hz=3.0, start_s=0.2)
+    u_slow = (PLANT.beta_s + 0.05 * PLANT.beta_eq_prime) / PLANT.torque_per_volt
+    lines = [
+        "| case | rate | Luenberger (default) | Kalman | direct 5 Hz | stuck flagged |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for rate in (100.0, 200.0, 1000.0):
+        out = _bank_replay(rate, 3.0, sine3)
+        lines.append(
+            f"| rider sine 3 Hz, 5 N m: RMS | {rate:g} Hz | {rms(out, 'luenberger'):.3f} | "
+            f"{rms(out, 'kalman'):.3f} | {rms(out, 'direct'):.3f} | – |"
+        )
+    for rate in (100.0, 200.0, 1000.0):
+        out = _bank_replay(rate, 2.0, RiderProfile("hands_off"), voltage_v=u_slow)
+        stuck = float(np.mean(out["stuck"][out["t"] >= 0.5]))
+        lines.append(
+            f"| bar moving steadily at 0.05 rad/s | {rate:g} Hz | – | – | – | {100 * stuck:.0f} % |"
+        )
+    imp = RigImperfections(measurement_latency_s=0.005, coulomb_pos_nm=1.9, coulomb_neg_nm=1.5)
+    sine1 = RiderProfile("sine", torque_nm=5.0, frequency_hz=1.0, start_s=0.2)
+    for label, kwargs in (
+        ("5 ms, 1.9/1.5 N m rig; bank ignores both", {}),
+        (
+            "5 ms, 1.9/1.5 N m rig; bank with delay_s, coulomb_pos/neg",
+            {"coulomb_nm": (1.9, 1.5), "delay_s": 0.005},
+        ),
+    ):
+        out = _bank_replay(100.0, 4.0, sine1, imperfections=imp, **kwargs)
+        lines.append(
+            f"| {label}: RMS, sine 1 Hz | 100 Hz | {rms(out, 'luenberger'):.3f} | "
+            f"{rms(out, 'kalman'):.3f} | {rms(out, 'direct'):.3f} | – |"
+        )
+    return lines
+
+
 def main() -> int:
     started = time.perf_counter()
     runs = scenarios()
@@ -343,6 +428,15 @@ def main() -> int:
                 f"| {_fmt(m['contained'], 2)} | {_fmt(m['jitter'])} | {_fmt(m['settling'], 2)} "
                 f"| {_fmt(100 * m['overshoot'], 1)} |"
             )
+    lines += [
+        "",
+        "## Issue 13: rates, a fast rider, an imperfect rig (the console's estimator bank)",
+        "",
+        "Observer designed at 0.3 of the 0.2 s bound (ObserverSpec.settling_margin). RMS in "
+        "N m after 0.5 s; 'stuck flagged': share of samples the Luenberger calls stuck.",
+        "",
+        *issue13_rows(),
+    ]
     lines += [
         "",
         "## Specification check: linear plant (β_s = 0), noise-free, 10 N m step, open loop",

@@ -23,6 +23,7 @@ Usage: ``.venv/bin/python bench/bench_identification.py``; prints the tables and
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 from pathlib import Path
@@ -36,7 +37,7 @@ from core import signals
 from core.derivatives import design_svf, filter_signal, noise_gains
 from core.handlebar import HandlebarParams
 from core.rider import RiderProfile
-from core.rig_sim import RigSimParams
+from core.rig_sim import RigImperfections, RigSimParams
 
 RESULTS = Path(__file__).resolve().parent / "results" / "identification.md"
 MOTOR = dict(R=0.4, L=4e-4, k_t=0.1, k_e=0.1, N_1=10.0)
@@ -48,9 +49,16 @@ def plant(J=0.0415, beta_prime=13.956, beta_s=1.734) -> HandlebarParams:
 
 
 def make_run(
-    p: HandlebarParams, duration_s: float, quantized: bool, seed: int = 1, amplitude_v: float = 3.0
+    p: HandlebarParams,
+    duration_s: float,
+    quantized: bool,
+    seed: int = 1,
+    amplitude_v: float = 3.0,
+    rate_hz: float = 100.0,
+    voltage_limit_v: float = 24.0,
+    **imperfect: object,
 ) -> RunData:
-    dt = 0.01
+    dt = 1.0 / rate_hz
     t = np.arange(round(duration_s / dt)) * dt
     u = signals.chirp(t, f0_hz=0.1, f1_hz=2.0, duration_s=duration_s, amplitude_v=amplitude_v)
     sim = RigSimParams(
@@ -58,8 +66,9 @@ def make_run(
         encoder_counts_per_rev=40000,
         current_noise_std_a=0.015,
         current_resolution_a=0.01,
-        voltage_limit_v=24.0,
-        current_limit_a=20.0,
+        voltage_limit_v=voltage_limit_v,
+        current_limit_a=20.0 if voltage_limit_v >= 24.0 else 100.0,
+        imperfections=RigImperfections(**imperfect),  # type: ignore[arg-type]
     )
     cols = simulate_run_columns(sim, u, RiderProfile("hands_off"), dt, seed)
     return RunData(
@@ -67,7 +76,8 @@ def make_run(
         voltage_v=cols["voltage_v"],
         angle_rad=cols["angle_rad"] if quantized else cols["true_angle_rad"],
         current_a=cols["current_a"] if quantized else cols["true_current_a"],
-        rate_hz=100.0,
+        rate_hz=rate_hz,
+        extras={"voltage_applied_v": cols["voltage_applied_v"]},
     )
 
 
@@ -83,17 +93,159 @@ def method_rows(case: str, p: HandlebarParams, run: RunData, options=None) -> li
     truth = np.array([p.J_eq, p.beta_eq_prime, p.beta_s])
     motor = ide.MotorConstants.of(p)
     rows = []
+    t0 = time.perf_counter()
+    kwargs = {} if options is None else {"options": options}
+    report = ide.identify_all(run, motor, **kwargs)
+    elapsed = time.perf_counter() - t0
     for method in ide.METHODS:
-        t0 = time.perf_counter()
-        kwargs = {} if options is None else {"options": options}
-        report = ide.identify_all(run, motor, methods=(method,), **kwargs)
-        elapsed = time.perf_counter() - t0
         r = report.results[method]
         rows.append(
             f"| {case} | {method} | {pct(r.p / truth - 1)} | {pct(r.std / r.p)} | "
             f"{pct(r.self_check_bias / r.p)} | {flags(r)} | {elapsed:.2f} |"
         )
     return rows
+
+
+NAMES = ("J_eq", "beta_eq_prime", "beta_s", "coulomb_pos", "coulomb_neg", "delay")
+SHORT = ("J", "β'", "β_s", "f₊", "f₋", "d")
+
+
+def estimates(r: ide.MethodResult) -> dict[str, tuple[float, float, bool]]:
+    """name → (value, stated σ, well determined) for the six reported parameters."""
+    pos_std, neg_std = r.coulomb_std_nm()
+    wd = dict(zip(NAMES[:3], r.well_determined, strict=True))
+    wd.update({k: bool(r.extra_well_determined.get(k, False)) for k in NAMES[3:]})
+    return {
+        "J_eq": (r.p[0], r.std[0], wd["J_eq"]),
+        "beta_eq_prime": (r.p[1], r.std[1], wd["beta_eq_prime"]),
+        "beta_s": (r.p[2], r.std[2], wd["beta_s"]),
+        "coulomb_pos": (r.coulomb_pos_nm, pos_std, wd["coulomb_pos"]),
+        "coulomb_neg": (r.coulomb_neg_nm, neg_std, wd["coulomb_neg"]),
+        "delay": (r.delay_s, float(r.extra_std[1]), wd["delay"]),
+    }
+
+
+def truth_of(p: HandlebarParams, pos=None, neg=None, delay=0.0) -> dict[str, float]:
+    pos = p.beta_s if pos is None else pos
+    neg = p.beta_s if neg is None else neg
+    return dict(
+        zip(NAMES, (p.J_eq, p.beta_eq_prime, 0.5 * (pos + neg), pos, neg, delay), strict=True)
+    )
+
+
+def cell(name: str, value: float, std: float, true: float, flag: bool) -> str:
+    """Error (relative %, the delay in ms) with the claimed σ, ✓ when certified; ✗! when
+    certified and off by more than 3 σ (a defect)."""
+    mark = ("✗!" if abs(value - true) > 3 * std else "✓") if flag else "·"
+    if name == "delay":
+        return f"{1e3 * (value - true):+.2f}±{1e3 * std:.2f} ms {mark}"
+    return f"{100 * (value / true - 1):+.2f}±{100 * std / abs(true):.2f} {mark}"
+
+
+def real_rig_rows() -> list[str]:
+    """Issue 13's table, rerun: every method, error ± claimed σ per parameter, flags."""
+    table1 = plant()
+    cases = [
+        ("ideal (paper run)", {}, {}),
+        ("2 ms latency", {"measurement_latency_s": 0.002}, {}),
+        ("5 ms latency", {"measurement_latency_s": 0.005}, {}),
+        ("10 ms latency", {"measurement_latency_s": 0.010}, {}),
+        ("one sample at 200 Hz", {"measurement_latency_s": 0.005}, {"rate_hz": 200.0}),
+        (
+            "one sample at 1 kHz (20 s)",
+            {"measurement_latency_s": 0.001},
+            {"rate_hz": 1000.0, "duration_s": 20.0},
+        ),
+        ("friction 1.9 / 1.5 N m", {"coulomb_pos_nm": 1.9, "coulomb_neg_nm": 1.5}, {}),
+        ("friction ±1.5 % (1.76 / 1.708)", {"coulomb_pos_nm": 1.76, "coulomb_neg_nm": 1.708}, {}),
+        ("12 V clip, log has applied voltage", {}, {"amplitude_v": 16.0, "voltage_limit_v": 12.0}),
+        (
+            "12 V clip, log holds the command only",
+            {},
+            {"amplitude_v": 16.0, "voltage_limit_v": 12.0, "drop_applied": True},
+        ),
+        (
+            "analogue angle, jitter 1e-7 rad, 10 ms latency",
+            {"angle_sensor": "analog", "angle_noise_std_rad": 1e-7, "measurement_latency_s": 0.01},
+            {},
+        ),
+        ("angle white noise of one quantum", {"angle_noise_std_rad": Q}, {}),
+        ("float32 angle", {"angle_float32": True}, {}),
+    ]
+    lines = [
+        "| condition | method | " + " | ".join(SHORT) + " | saturation | adequacy | time s |",
+        "|---|---|" + "---|" * len(SHORT) + "---|---|---|",
+    ]
+    for name, imperfect, run_kw in cases:
+        run_kw = dict(run_kw)
+        drop = run_kw.pop("drop_applied", False)
+        duration = run_kw.pop("duration_s", 60.0)
+        run = make_run(table1, duration, True, **run_kw, **imperfect)
+        applied = None if drop else run.extras["voltage_applied_v"]
+        t0 = time.perf_counter()
+        report = ide.identify_all(run, ide.MotorConstants.of(table1), applied_voltage_v=applied)
+        elapsed = time.perf_counter() - t0
+        true = truth_of(
+            table1,
+            imperfect.get("coulomb_pos_nm"),
+            imperfect.get("coulomb_neg_nm"),
+            float(imperfect.get("measurement_latency_s", 0.0)),
+        )
+        sat = report.saturation
+        sat_text = f"{sat.samples} at {sat.level_v:.3g} V ({sat.source})" if sat.samples else "–"
+        for method, r in report.results.items():
+            cells = [cell(k, *estimates(r)[k][:2], true[k], estimates(r)[k][2]) for k in NAMES]
+            lines.append(
+                f"| {name} | {method} | "
+                + " | ".join(cells)
+                + f" | {sat_text} | {report.model_adequacy_ratio:.2f} | {elapsed:.1f} |"
+            )
+        print(f"  {name}: {elapsed:.1f} s", flush=True)
+    return lines
+
+
+def coverage_rows(repeats: int) -> list[str]:
+    """Monte Carlo: seeds and encoder phases; per method and parameter the share of repeats
+    with the truth within 3 claimed σ, and how often a parameter was certified while off by
+    more than 3 σ."""
+    table1 = plant()
+    conditions = [
+        ("ideal", {}),
+        (
+            "5 ms latency, 1.9 / 1.5 N m",
+            {"measurement_latency_s": 0.005, "coulomb_pos_nm": 1.9, "coulomb_neg_nm": 1.5},
+        ),
+    ]
+    lines = [
+        "| condition | method | "
+        + " | ".join(f"{s} within 3σ" for s in SHORT)
+        + " | certified beyond 3σ |",
+        "|---|---|" + "---|" * len(SHORT) + "---|",
+    ]
+    rng = np.random.default_rng(13)
+    for name, imperfect in conditions:
+        inside = {m: {k: 0 for k in NAMES} for m in ide.METHODS}
+        wrong = {m: 0 for m in ide.METHODS}
+        true = truth_of(
+            table1,
+            imperfect.get("coulomb_pos_nm"),
+            imperfect.get("coulomb_neg_nm"),
+            float(imperfect.get("measurement_latency_s", 0.0)),
+        )
+        for k in range(repeats):
+            phase = float(rng.uniform(0.0, 1.0))
+            run = make_run(table1, 60.0, True, seed=100 + k, encoder_phase=phase, **imperfect)
+            report = ide.identify_all(run, ide.MotorConstants.of(table1))
+            for method, r in report.results.items():
+                for key, (v, s, flag) in estimates(r).items():
+                    ok = abs(v - true[key]) <= 3 * s
+                    inside[method][key] += ok
+                    wrong[method] += flag and not ok
+            print(f"  coverage {name}: repeat {k + 1}/{repeats}", flush=True)
+        for method in ide.METHODS:
+            shares = [f"{100 * inside[method][key] / repeats:.0f} %" for key in NAMES]
+            lines.append(f"| {name} | {method} | " + " | ".join(shares) + f" | {wrong[method]} |")
+    return lines
 
 
 def derivative_rows() -> list[str]:
@@ -168,6 +320,25 @@ def main() -> int:
         "Model adequacy (output-error residual / encoder floor q/√12; flags cleared above "
         f"{ide.MODEL_ADEQUACY_LIMIT:g}): "
         + ", ".join(f"{k}: {r.model_adequacy_ratio:.2f}" for k, r in adequacy.items()),
+    ]
+    repeats = int(os.environ.get("BENCH_IDENT_REPEATS", "8"))
+    lines += [
+        "",
+        "## Real rigs (issue 13)",
+        "",
+        "Each cell: error (relative %, the delay in ms) ± the claimed 1σ; ✓ certified (well "
+        "determined), · not (each such flag carries its reason in PARAMS.json "
+        "`not_well_determined_because`), ✗! certified while off by more than 3σ (a defect). "
+        "Paper run (Table 1, 60 s chirp 0.1-2 Hz 3 V, 40 000 counts, 15 mA current noise) "
+        "with one imperfection of core.rig_sim.RigImperfections each. The regressions (lsq, "
+        "adaptive) take the delay from output-error (their d flag is down for that reason).",
+        "",
+        *real_rig_rows(),
+        "",
+        f"## Monte Carlo coverage of the claimed σ ({repeats} repeats: noise seed and encoder "
+        "phase)",
+        "",
+        *coverage_rows(repeats),
     ]
     lines += [
         "",

@@ -27,6 +27,10 @@ const PARAMS = [
   ["inertia_kg_m2", "inertia_std_kg_m2", "inertia_kg_m2", "J_eq", "kg m²"],
   ["viscous_nm_s_per_rad", "viscous_std_nm_s_per_rad", "viscous_nm_s_per_rad", "β'_eq", "N m s/rad"],
   ["coulomb_nm", "coulomb_std_nm", "coulomb_nm", "β_s", "N m"],
+  // issue 13: dry friction by direction (β_s is their mean) and the command→measurement delay
+  ["coulomb_pos_nm", "coulomb_pos_std_nm", "coulomb_pos_nm", "f₊", "N m"],
+  ["coulomb_neg_nm", "coulomb_neg_std_nm", "coulomb_neg_nm", "f₋", "N m"],
+  ["delay_s", "delay_std_s", "delay_s", "delay", "s"],
 ];
 const PAPER_TABLE1 = { inertia_kg_m2: 0.0415, viscous_nm_s_per_rad: 13.956, coulomb_nm: 1.734 };
 // core/identification.py: well determined when |bias| + 2σ + |unconverged| < 2 % of the value,
@@ -196,7 +200,8 @@ export class IdentificationPanel {
     const r = this.run.result.methods?.[method];
     if (!r) return;
     const doubts = [];
-    for (const [k, kStd, , label] of PARAMS) {
+    // what is applied is J, β', β_s (the console's parameter set): only their doubts count
+    for (const [k, kStd, , label] of PARAMS.slice(0, 3)) {
       const v = verdict(r, k, kStd);
       if (!v.well) doubts.push(`${label}: ${v.reason}`);
     }
