@@ -206,7 +206,7 @@ def _check_time(path: Path, time_s: np.ndarray, lines: list[int], rate_hz: float
         k = int(bad[0]) + 1
         raise InputError(
             path,
-            f"time_s must increase: {time_s[k]!r} follows {time_s[k - 1]!r}",
+            f"time_s must increase: {float(time_s[k])!r} follows {float(time_s[k - 1])!r}",
             lines[k],
         )
     mean_period = (time_s[-1] - time_s[0]) / (len(time_s) - 1)

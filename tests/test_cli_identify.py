@@ -175,3 +175,63 @@ def test_unwritable_out_is_one_line(chirp_run, tmp_path, capsys):
     capsys.readouterr()
     assert main(["identify", str(run), "--rig", str(rig), "--out", str(tmp_path)]) == 2
     assert "is a directory" in capsys.readouterr().err
+
+
+# --- issue 13, item 7: files users write by hand, never a file estimate refuses -------------
+
+
+def test_identify_refuses_a_non_physical_result_and_writes_nothing(
+    chirp_run, tmp_path, capsys, monkeypatch
+):
+    """`identify --method lsq --out` could write a negative J that `estimate` then refused."""
+    import dataclasses
+
+    from core import identification as ide
+
+    real = ide.identify_all
+
+    def negative_inertia(*args, **kwargs):
+        report = real(*args, **kwargs)
+        bad = {
+            m: dataclasses.replace(r, p=r.p * [-1.0, 1.0, 1.0]) for m, r in report.results.items()
+        }
+        return dataclasses.replace(report, results=bad)
+
+    monkeypatch.setattr(ide, "identify_all", negative_inertia)
+    run, rig = chirp_run
+    out = tmp_path / "P.json"
+    capsys.readouterr()
+    code = main(["identify", str(run), "--rig", str(rig), "--method", "lsq", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and not out.exists()
+    assert "non-physical" in err and "np.float64" not in err
+
+
+def test_hand_written_params_with_three_values_and_a_bom_are_accepted(tmp_path):
+    path = tmp_path / "PARAMS.json"
+    path.write_text("\ufeff" + json.dumps(TABLE1), encoding="utf-8")
+    params = read_params_json(path)
+    assert params.method == "manual"
+    assert params.values.inertia_kg_m2 == 0.0415
+    assert params.values.friction_nm() == (1.734, 1.734) and params.values.delay_s == 0.0
+    extra = {**TABLE1, "coulomb_pos_nm": 1.9, "coulomb_neg_nm": 1.5, "delay_s": 0.005}
+    path.write_text(json.dumps(extra), encoding="utf-8")
+    values = read_params_json(path).values
+    assert values.friction_nm() == (1.9, 1.5) and values.delay_s == 0.005
+
+
+def test_run_csv_with_a_bom_and_plain_numbers_in_messages(chirp_run, tmp_path, capsys):
+    from backend.runio import read_run_csv
+
+    run, _ = chirp_run
+    lines = run.read_text().splitlines()
+    bom = tmp_path / "bom.csv"
+    bom.write_text("\ufeff" + "\n".join(lines[:200]) + "\n", encoding="utf-8")
+    assert len(read_run_csv(bom)) == 199
+    cells = lines[5].split(",")
+    cells[0] = lines[3].split(",")[0]  # time goes back
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join([*lines[:5], ",".join(cells), *lines[6:50]]) + "\n")
+    with pytest.raises(Exception) as info:
+        read_run_csv(bad)
+    assert "np.float64" not in str(info.value) and "time_s must increase" in str(info.value)
