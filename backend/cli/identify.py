@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:  # imported lazily at run time: the CLI starts fast
+if TYPE_CHECKING:
     from backend.rigfile import RigConstants
     from core.identification import MethodResult
 

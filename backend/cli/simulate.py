@@ -28,7 +28,7 @@ import numpy as np
 
 from backend.simulation_runs import simulate_run_columns
 
-if TYPE_CHECKING:  # imported lazily at run time: the CLI starts fast
+if TYPE_CHECKING:
     from backend.rigfile import HandlebarConfig
     from core.rider import RiderProfile
 
@@ -197,7 +197,8 @@ def apply_rig_sim_overrides(table: HandlebarConfig, overrides: list[str]) -> Han
             bad = isinstance(value, bool) or not isinstance(value, float) or not value > 0.0
             if bad and not floor_ok:
                 raise UsageError(f"--rig-sim {key} must be a positive number, got {raw!r}")
-            simulator[key] = int(value) if key == "encoder_counts_per_rev" else value
+            number = float(value) if isinstance(value, float) else 0.0
+            simulator[key] = int(number) if key == "encoder_counts_per_rev" else number
         elif key in IMPERFECTION_KEYS:
             imperfect[key] = value
         else:
@@ -213,7 +214,7 @@ def apply_rig_sim_overrides(table: HandlebarConfig, overrides: list[str]) -> Han
             )
         except InputError as exc:
             raise UsageError(str(exc)) from None
-    return dc_replace(table, **simulator)
+    return dc_replace(table, **simulator)  # type: ignore[arg-type]
 
 
 def _rig_path_beside(out: Path) -> Path:
