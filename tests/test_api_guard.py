@@ -7,6 +7,7 @@ was, and an accepted one is seen by ticking it."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import json
 
 import pytest
@@ -50,6 +51,7 @@ def idle(world):
     if console.runtime.status.mode.value != "IDLE":
         console.reset()
     assert console.runtime.status.mode.value == "IDLE"
+    console.heartbeat("test")  # an operator is present: arming is the guard's call, not the lease's
     return world
 
 
@@ -86,7 +88,9 @@ def _asgi(app, method: str, path: str, headers: dict[str, str], chunks=None, han
         "server": ("127.0.0.1", 8000),
         "state": {},
     }
-    asyncio.run(app(scope, receive, send))
+    # on a loop of its own thread: the session's Playwright keeps one running in this one
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pool.submit(asyncio.run, app(scope, receive, send)).result()
     start = next(m for m in sent if m["type"] == "http.response.start")
     body = b"".join(m.get("body", b"") for m in sent if m["type"] == "http.response.body")
     return start["status"], json.loads(body or b"null"), bool(asked), dict(start["headers"])

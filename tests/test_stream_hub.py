@@ -4,6 +4,7 @@ server. Fake WebSockets record what they are sent; a stuck one never returns fro
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import json
 from typing import Any
 
@@ -59,7 +60,10 @@ async def settle() -> None:
 
 
 def run(coro: Any) -> Any:
-    return asyncio.run(coro)
+    """The coroutine on a fresh event loop in a thread of its own: the session's Playwright
+    (browser tests) keeps an event loop running in the main thread."""
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, coro).result()
 
 
 def test_each_sample_is_encoded_once_whatever_the_number_of_clients(monkeypatch):
