@@ -220,6 +220,13 @@ def measure(name: str, make_load: Any, trials: int, seconds: float, env: dict[st
             late = [s["lateness_s"] for s in samples if s["lateness_s"] is not None]
             row.lateness_p99_s = quantile(late, 0.99)
             row.lateness_max_s = max(late) if late else float("nan")
+            metrics = srv.call("GET", "/metrics").text
+            row.load_stats["server"] = {
+                ln.split("{", 1)[1].split("}")[0]: int(float(ln.rsplit(" ", 1)[1]))
+                for ln in metrics.splitlines()
+                if ln.startswith(("countersteer_connections_total", "countersteer_stream_"))
+                and "{" in ln
+            }
             for f in srv.status()["fault_history"]:
                 if f["code"] != "ESTOP" and f["time_s"] >= t0:
                     row.faults[f["code"]] = row.faults.get(f["code"], 0) + 1

@@ -145,7 +145,9 @@ class StreamClients:
 def _half_open_worker(
     host: str, port: int, n: int, ready: Any, stop: Any, counts: Any, trickle_s: float
 ) -> None:
-    """Hold ``n`` connections that never finish their headers; reopen any the server closes."""
+    """Hold ``n`` connections that never finish their headers; once a second, reopen those
+    the server closed (what slowloris does: the attack is the held sockets, not a connect
+    storm that would only measure how the two processes share the CPU)."""
     raise_own_fd_limit()
     sel = selectors.DefaultSelector()
     partial = b"GET /api/status HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: "
@@ -157,15 +159,14 @@ def _half_open_worker(
             s.connect((host, port))
         sel.register(s, selectors.EVENT_READ | selectors.EVENT_WRITE, data="connecting")
 
-    opened = 0
     for _ in range(n):
         try:
             open_one()
-            opened += 1
         except OSError:
             break
     ready.set()
-    last_trickle = time.monotonic()
+    last_trickle = last_reopen = time.monotonic()
+    lost = 0
     while not stop.is_set():
         for key, events in sel.select(timeout=0.2):
             s = key.fileobj
@@ -179,18 +180,22 @@ def _half_open_worker(
                     sel.unregister(s)
                     s.close()
                     counts[1] += 1
-                    with contextlib.suppress(OSError):
-                        open_one()
+                    lost += 1
                 continue
-            if events & selectors.EVENT_READ:  # the server closed (or answered): reopen
+            if events & selectors.EVENT_READ:  # the server closed (or answered)
                 with contextlib.suppress(OSError):
                     s.recv(4096)
                 sel.unregister(s)
                 s.close()
                 counts[1] += 1
+                lost += 1
+        now = time.monotonic()
+        if lost and now - last_reopen > 1.0:
+            last_reopen = now
+            for _ in range(lost):
                 with contextlib.suppress(OSError):
                     open_one()
-        now = time.monotonic()
+            lost = 0
         if trickle_s and now - last_trickle > trickle_s:  # slowloris: a byte now and then
             last_trickle = now
             for key in list(sel.get_map().values()):

@@ -187,6 +187,7 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
         )
     # outermost: the guard decides from the headers, before any body is read
     app.state.guard_refusals = {}  # by code, counted by the guard (for /metrics)
+    app.state.connection_stats = {}  # the served protocol's counters (countersteer serve)
     app.add_middleware(RequestGuard, console=console, refused=app.state.guard_refusals)
     app.add_exception_handler(CountersteerError, _refusal)
     app.add_exception_handler(RecordingError, _refusal)

@@ -4,10 +4,13 @@ uvicorn accepts every connection and waits for a request line for as long as the
 20 000 idle or trickling connections (slowloris) used up the file descriptors. Here:
 
 * at most ``max_connections`` open; at the cap the oldest connection that has not started a
-  request is closed to make room, if it has waited ``MIN_IDLE_S`` at least (an idle flood
+  request is closed to make room, if it has waited ``MIN_IDLE_S`` at least and fewer than
+  ``EVICTIONS_PER_S`` were closed this second (an idle flood
   cannot lock out the operator, and a connection just accepted has the time to send its
   request even while thousands more arrive in the same accept batch); else the new
-  connection is closed at once;
+  connection is closed at once and accepting pauses for ``ACCEPT_PAUSE_S`` (the kernel's
+  backlog holds or drops what comes meanwhile: a connect storm costs this process nothing
+  while it waits, instead of an accept, a task and an abort each);
 * a request line and headers must be complete within ``header_timeout_s`` of the connection
   opening (or of the previous response on a kept-alive connection);
 * :func:`raise_fd_limit` lifts ``RLIMIT_NOFILE`` soft → hard at start and
@@ -20,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import resource
+import socket
 from collections import OrderedDict
 from typing import Any, ClassVar
 
@@ -29,6 +33,8 @@ log = logging.getLogger(__name__)
 
 FD_RESERVE = 256  # descriptors kept for everything but the HTTP port's connections
 MIN_IDLE_S = 0.5  # an idle connection younger than this is not closed to make room
+ACCEPT_PAUSE_S = 0.1  # at the cap with nothing to close: accept nothing for this long
+EVICTIONS_PER_S = 100  # at most this many idle connections closed a second to make room
 
 
 def raise_fd_limit() -> tuple[int, int]:
@@ -58,6 +64,9 @@ class GuardedH11Protocol(H11Protocol):
     stats: ClassVar[dict[str, int]] = {}
     # connections waiting for a request, oldest first (set by guarded_protocol, per server)
     idle: ClassVar[OrderedDict[GuardedH11Protocol, None]] = OrderedDict()
+    listen_socket: ClassVar[socket.socket | None] = None
+    accept_paused: ClassVar[list[bool]] = [False]
+    eviction_window: ClassVar[list[float]] = [0.0, 0]  # [start of this second, evictions]
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -72,6 +81,7 @@ class GuardedH11Protocol(H11Protocol):
             self._refused = True
             self.stats["refused"] = self.stats.get("refused", 0) + 1
             transport.abort()
+            self._pause_accepting()
             return
         super().connection_made(transport)
         self._arm_header_deadline()
@@ -80,8 +90,15 @@ class GuardedH11Protocol(H11Protocol):
         if not self.idle:
             return False
         oldest = next(iter(self.idle))
-        if self.loop.time() - oldest._armed_at < MIN_IDLE_S:
+        now = self.loop.time()
+        if now - oldest._armed_at < MIN_IDLE_S:
             return False
+        window = self.eviction_window
+        if now - window[0] >= 1.0:
+            window[0], window[1] = now, 0
+        if window[1] >= EVICTIONS_PER_S:
+            return False  # a reconnect storm: refuse (and pause) instead of churning
+        window[1] += 1
         del self.idle[oldest]
         self.stats["evicted"] = self.stats.get("evicted", 0) + 1
         oldest._close_idle()
@@ -91,6 +108,33 @@ class GuardedH11Protocol(H11Protocol):
         self.connections.discard(self)  # counted out now, not when the loop gets to it
         self._disarm()
         self.transport.abort()
+
+    def _pause_accepting(self) -> None:
+        """Stop taking connections off the listening socket for ``ACCEPT_PAUSE_S``.
+
+        asyncio has no public pause for a server: this takes the listening socket's reader
+        out of the selector and puts the same callback back later (CPython's selector event
+        loop). Anything unexpected: no pause, the refusal above still holds."""
+        sock = self.listen_socket
+        if sock is None or self.accept_paused[0]:
+            return
+        loop = self.loop
+        try:
+            fd = sock.fileno()
+            handle = loop._selector.get_key(fd).data[0]  # type: ignore[attr-defined]
+            callback, args = handle._callback, handle._args
+            loop._remove_reader(fd)  # type: ignore[attr-defined]
+        except (AttributeError, KeyError, ValueError, OSError):
+            return
+        self.accept_paused[0] = True
+        self.stats["accept_pauses"] = self.stats.get("accept_pauses", 0) + 1
+
+        def resume() -> None:
+            self.accept_paused[0] = False
+            if sock.fileno() != -1:  # not closed by a shutdown meanwhile
+                loop._add_reader(fd, callback, *args)  # type: ignore[attr-defined]
+
+        loop.call_later(ACCEPT_PAUSE_S, resume)
 
     # -- the header deadline
     def _arm_header_deadline(self) -> None:
@@ -140,8 +184,11 @@ class GuardedH11Protocol(H11Protocol):
         super().connection_lost(exc)
 
 
-def guarded_protocol(max_connections: int, header_timeout_s: float) -> type[H11Protocol]:
-    """A protocol class for ``uvicorn.Config(http=...)`` with these limits."""
+def guarded_protocol(
+    max_connections: int, header_timeout_s: float, listen_socket: socket.socket | None = None
+) -> type[H11Protocol]:
+    """A protocol class for ``uvicorn.Config(http=...)`` with these limits (accepting from
+    ``listen_socket`` pauses at the cap)."""
     return type(
         "GuardedH11Protocol",
         (GuardedH11Protocol,),
@@ -150,5 +197,8 @@ def guarded_protocol(max_connections: int, header_timeout_s: float) -> type[H11P
             "header_timeout_s": header_timeout_s,
             "stats": {"refused": 0, "evicted": 0, "header_timeouts": 0},
             "idle": OrderedDict(),
+            "listen_socket": listen_socket,
+            "accept_paused": [False],
+            "eviction_window": [0.0, 0],
         },
     )

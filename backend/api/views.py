@@ -68,7 +68,12 @@ def status_dict(
     }
 
 
-def metrics_text(console: Console, hub: StreamHub, refused: dict[str, int]) -> str:
+def metrics_text(
+    console: Console,
+    hub: StreamHub,
+    refused: dict[str, int],
+    connections: dict[str, int] | None = None,
+) -> str:
     rt = console.runtime
     f = rt.timing_figures()
     st = rt.status
@@ -118,6 +123,12 @@ def metrics_text(console: Console, hub: StreamHub, refused: dict[str, int]) -> s
     ]
     for code, count in sorted(refused.items()):
         lines.append(f'countersteer_requests_refused_total{{code="{code}"}} {count}')
+    lines += [
+        "# HELP countersteer_connections_total Connection events at the cap and deadlines.",
+        "# TYPE countersteer_connections_total counter",
+    ]
+    for event, count in sorted((connections or {}).items()):
+        lines.append(f'countersteer_connections_total{{event="{event}"}} {count}')
     latest = rt.ring.latest()
     if latest is not None and math.isfinite(latest.rider_torque_nm):
         lines += [

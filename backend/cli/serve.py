@@ -170,13 +170,16 @@ def run(args: argparse.Namespace) -> int:
                 _exit_guard(console, EXIT_DEADLINE_S)
             super().handle_exit(sig, frame)
 
+    protocol = guarded_protocol(max_connections, s.header_timeout_s, sock)
+    app.state.connection_stats = protocol.stats  # refused, evicted, timeouts (for /metrics)
     config = uvicorn.Config(
         app,
         host=s.host,
         port=s.port,
         log_level=args.log_level,
         lifespan="on",
-        http=guarded_protocol(max_connections, s.header_timeout_s),
+        http=protocol,
+        backlog=128,  # what waits beyond it, the kernel drops (the client retries)
         timeout_graceful_shutdown=s.shutdown_timeout_s,
         timeout_keep_alive=5,
         h11_max_incomplete_event_size=16 * 1024,  # request line + headers

@@ -40,4 +40,5 @@ def status(console: ConsoleDep, request: Request) -> dict[str, Any]:
 )
 def metrics(console: ConsoleDep, request: Request) -> str:
     """Prometheus text format: loop lateness, overruns, faults, clients."""
-    return metrics_text(console, request.app.state.stream_hub, request.app.state.guard_refusals)
+    state = request.app.state
+    return metrics_text(console, state.stream_hub, state.guard_refusals, state.connection_stats)
