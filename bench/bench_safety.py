@@ -164,7 +164,7 @@ class Row:
     rtt_s: list[float] = field(default_factory=list)
     ticks: list[int] = field(default_factory=list)
     failed: int = 0
-    arm_failures: int = 0  # RUN not reached over REST under the load (the e-stop not tried)
+    arm_failures: int = 0  # RUN not reached (REST unreachable, or a fault held): not tried
     lateness_p99_s: float = float("nan")
     lateness_max_s: float = float("nan")
     faults: dict[str, int] = field(default_factory=dict)
@@ -327,7 +327,7 @@ def table(rows: list[Row]) -> list[str]:
         faults = ", ".join(f"{k} ×{v}" for k, v in r.faults.items()) or "none"
         lines.append(
             f"| {r.load} | {r.detail} | {len(r.rtt_s)} ok, {r.failed} failed"
-            f"{f', {r.arm_failures} not armed (REST unreachable)' if r.arm_failures else ''} | "
+            f"{f', {r.arm_failures} trials not re-armed' if r.arm_failures else ''} | "
             f"{quantile(ms, 0.5):.1f} / {quantile(ms, 0.99):.1f} / {worst:.1f} | "
             f"{ticks} | {1000 * r.lateness_p99_s:.2f} / {1000 * r.lateness_max_s:.1f} | {faults} |"
         )
@@ -354,7 +354,10 @@ def main() -> int:
         if args.only and name not in args.only:
             continue
         print(f"load {name} ...", flush=True)
-        row = measure(name, make, args.trials, args.seconds, env)
+        try:
+            row = measure(name, make, args.trials, args.seconds, env)
+        except Exception as exc:  # one load that cannot run must not lose the others' rows
+            row = Row(name, load_stats={"error": f"{type(exc).__name__}: {exc}"})
         row.detail = detail
         rows.append(row)
         print("\n".join(table([row])[2:]), "\n   ", json.dumps(row.load_stats), flush=True)

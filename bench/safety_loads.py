@@ -229,7 +229,7 @@ class HalfOpen:
             for size, ready, counts in zip(sizes, self._ready, self._counts, strict=True)
         ]
 
-    def start(self, timeout_s: float = 60.0) -> None:
+    def start(self, timeout_s: float = 240.0) -> None:
         for p in self._procs:
             p.start()
         for r in self._ready:
