@@ -3,13 +3,19 @@ studies and the identification bench use it)."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from core.rider import RiderProfile
+    from core.rig_sim import RigSimParams
 
 
 def simulate_run_columns(
-    rig_sim_params: object,
+    rig_sim_params: RigSimParams,
     voltage_v: np.ndarray,
-    rider: object,
+    rider: RiderProfile,
     dt: float,
     seed: int,
 ) -> dict[str, np.ndarray]:
@@ -28,7 +34,8 @@ def simulate_run_columns(
     out = simulate(rig_sim_params, np.concatenate([[0.0], voltage_v]), rider, dt, seed)
     return {
         "time_s": np.arange(n) * dt,
-        "voltage_v": out["voltage_v"][1:],
+        "voltage_v": voltage_v.copy(),  # what the controller commanded (and would log)
+        "voltage_applied_v": out["voltage_v"][1:],  # the drive's, after saturation
         "angle_rad": out["angle_rad"][:n],
         "current_a": out["current_a"][:n],
         "rider_torque_true_nm": out["rider_torque_nm"][1:],

@@ -68,7 +68,9 @@ def matched_cutoff_hz(spec: ObserverSpec, dt: float, zeta: float = 0.7071) -> fl
     Notes
     -----
     ``H``'s step response has the envelope ``e^{−ζω_c t}/sqrt(1 − ζ²)``; it enters the spec's
-    band at ``T_s − dt`` (the same one-sample allowance as :meth:`ObserverSpec.decay_rate`)
+    band at ``T_d − dt``, ``T_d`` the observer's design time
+    (:meth:`ObserverSpec.design_settling_time_s`, the one-sample allowance of
+    :meth:`ObserverSpec.decay_rate`)
     when ``ζ ω_c = ln(1/(band sqrt(1 − ζ²))) / (T_s − dt)``. With ζ = 0.7071 the overshoot is
     4.3 %, inside the paper's 5 %: the two estimators are then compared at equal speed.
     """
@@ -77,7 +79,7 @@ def matched_cutoff_hz(spec: ObserverSpec, dt: float, zeta: float = 0.7071) -> fl
     if spec.settling_time_s <= 2.0 * dt:
         raise ValueError(f"settling_time_s = {spec.settling_time_s:g} s is not above two samples")
     sigma = math.log(1.0 / (spec.settling_band * math.sqrt(1.0 - zeta**2))) / (
-        spec.settling_time_s - dt
+        spec.design_settling_time_s(dt) - dt
     )
     return sigma / zeta / (2.0 * math.pi)
 
@@ -128,7 +130,7 @@ def direct_initial_state(d: DirectEstimator, angle_rad: float, current_a: float)
     return DirectState(
         angle=svf_initial_state(angle_rad),
         current=svf_initial_state(current_a),
-        friction_torque=svf_initial_state(0.0),
+        friction_torque=svf_initial_state(fr.friction_output(d.friction, fr.STUCK).tau_sp_nm),
         friction=fr.friction_initial_state(d.friction, angle_rad),
     )
 
@@ -193,10 +195,12 @@ def direct_replay(
     current_f, _, _ = filter_signal(d.svf, cur)
     # filter_signal starts at rest on its first sample; the friction filter starts at rest
     # on 0, and the first direction is always stuck (no motion before the first sample).
-    tau_sp_f, _, _ = filter_signal(d.svf, d.friction.beta_s * direction.astype(float))
+    pos, neg = d.friction.friction_nm
+    tau_sp = np.where(direction > 0, pos, np.where(direction < 0, -neg, 0.5 * (pos - neg)))
+    tau_sp_f, _, _ = filter_signal(d.svf, tau_sp)
     return {
         "rider_torque_nm": _torque(d.plant, ddtheta_f, dtheta_f, tau_sp_f, current_f),
-        "band_nm": np.where(stuck, d.friction.beta_s, 0.0),
+        "band_nm": np.where(stuck, 0.5 * (pos + neg), 0.0),
         "stuck": stuck,
         "angle_rad": theta_f,
         "current_a": current_f,

@@ -63,6 +63,7 @@ ERROR_WHEN = {
     415: "state changes need a JSON body",
     422: "a value out of range or of the wrong type; nothing changed",
     503: "the control loop did not answer in time",
+    507: "a write to the data directory failed (e.g. disk full): what is on disk is said",
 }
 
 
@@ -152,6 +153,8 @@ class RiderBody(Body):
     # The simulated hand must stay resolvable by the simulator's 0.25 ms internal step.
     stiffness_nm_per_rad: float = Field(300.0, ge=0.0, le=5000.0, allow_inf_nan=False)
     damping_nm_s_per_rad: float = Field(3.0, ge=0.0, le=50.0, allow_inf_nan=False)
+    # A virtual rider who keeps the bike up (LQR on the Sharp model), the profile on top.
+    balance: bool = False
 
 
 class IdentificationRequest(Body):
@@ -203,7 +206,8 @@ class SimFaultBody(Body):
         "drive_fault",
     ] = Field(examples=["nan_value"])
     frames: list[Literal["DriveMeasurement", "DriveStatus"]] = Field(
-        default_factory=lambda: ["DriveMeasurement"], min_length=1
+        default_factory=lambda: ["DriveMeasurement"],  # type: ignore[arg-type]  # a Literal list
+        min_length=1,
     )
     count: json_int(1, 100000) | None = Field(  # type: ignore[valid-type]
         None, description="frames affected; null: until cleared"
@@ -332,6 +336,22 @@ class Telemetry(View):
 
 class Speed(View):
     speed_m_s: float
+
+
+class Event(View):
+    seq: int
+    time_s: float = Field(description="control time, the plots' time axis [s]")
+    wall_time_s: float = Field(description="Unix time [s]")
+    kind: str = Field(examples=["fault"])
+    text: str = Field(examples=["SENSOR_STALE: no new measurement for 26 periods (0.260 s)"])
+    data: dict[str, Any] | None = None
+
+
+class Events(View):
+    events: list[Event]
+    head_seq: int
+    write_errors: int = Field(description="failed writes of events.jsonl (retried)")
+    last_write_error: str | None
 
 
 class SimFaultInjected(View):

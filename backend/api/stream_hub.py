@@ -24,6 +24,7 @@ from typing import Any
 
 from starlette.websockets import WebSocket
 
+from backend.control.events import EventLog
 from backend.control.ring import SampleRing
 from backend.control.telemetry import TelemetrySample
 
@@ -33,7 +34,8 @@ STREAM_PERIOD_S = 0.04  # 25 batches a second
 STATUS_EVERY = 12  # a status message every ~0.5 s
 QUEUE_BATCHES = 50  # ~2 s of messages: a client further behind is dropped
 CATCHUP_LIMIT = 5000  # samples sent to a client that connects with ``since``
-_COMPACT = {"separators": (",", ":")}
+EVENTS_AT_CONNECT = 200  # the newest events a new client gets first (markers on its plots)
+_COMPACT: dict[str, Any] = {"separators": (",", ":")}
 
 
 @dataclass(eq=False)
@@ -43,6 +45,10 @@ class StreamClient:
     host: str | None
     queue: asyncio.Queue[str | None] = field(default_factory=lambda: asyncio.Queue(QUEUE_BATCHES))
     dropped: bool = False
+
+
+def _events_message(events: list[Any]) -> str:
+    return json.dumps({"type": "events", "events": [e.as_dict() for e in events]}, **_COMPACT)
 
 
 def _samples_message(fragments: list[str], gap: int, head_seq: int) -> str:
@@ -61,9 +67,12 @@ class StreamHub:
         max_clients: int,
         period_s: float = STREAM_PERIOD_S,
         status_every: int = STATUS_EVERY,
+        events: EventLog | None = None,
         autostart: bool = True,
     ) -> None:
         self._ring = ring
+        self._events = events
+        self._last_event_seq = events.head_seq if events is not None else -1
         self._status_view = status_view
         self.max_clients = max_clients
         self.period_s = period_s
@@ -86,6 +95,15 @@ class StreamHub:
             self._last_seq = self._ring.head_seq  # nobody listened: start from now
         client = StreamClient(ws, decimation, ws.url.hostname)
         client.queue.put_nowait(self._status_message(client.host))
+        if self._events is not None:
+            # the newest events up to where the broadcast stands; later ones come with it
+            recent = [
+                e
+                for e in self._events.since(-1, EVENTS_AT_CONNECT)
+                if e.seq <= self._last_event_seq
+            ]
+            if recent:
+                client.queue.put_nowait(_events_message(recent))
         if since is not None and since < self._last_seq:
             # catch up to where the broadcast stands, encoded for this client alone
             read = self._ring.read_since(since, CATCHUP_LIMIT)
@@ -149,6 +167,12 @@ class StreamHub:
                     if picked or read.gap
                     else None
                 )
+        events_message = None
+        if self._events is not None:
+            new_events = self._events.since(self._last_event_seq)
+            if new_events:
+                self._last_event_seq = new_events[-1].seq
+                events_message = _events_message(new_events)
         with_status = self.batches % self.status_every == 0
         statuses = (
             {h: self._status_message(h) for h in {c.host for c in self.clients}}
@@ -158,6 +182,8 @@ class StreamHub:
         self.batches += 1
         for client in list(self.clients):
             try:
+                if events_message is not None:
+                    client.queue.put_nowait(events_message)
                 samples = messages.get(client.decimation)
                 if samples is not None:
                     client.queue.put_nowait(samples)

@@ -61,10 +61,16 @@ def status_dict(
         ),
         "recording": active.as_dict() if active else None,
         "drive_state": st.drive_state,
+        "operator": console.operator.view().as_dict(),  # the deadman's lease
         "viser_url": viser,
         "viser_port": console.viser_port,
         "estop_url": estop,  # the dedicated e-stop listener (README "Safety"), when served
         "version": __version__,
+        "events": {
+            "head_seq": console.events.head_seq,
+            "write_errors": console.events.write_errors,
+            "last_write_error": console.events.last_write_error,
+        },
     }
 
 

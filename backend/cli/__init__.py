@@ -10,9 +10,20 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 # Order shown in --help.
-SUBCOMMANDS = ("serve", "estop", "model", "report", "simulate", "identify", "estimate")
+SUBCOMMANDS = (
+    "serve",
+    "estop",
+    "model",
+    "report",
+    "simulate",
+    "identify",
+    "estimate",
+    "drive",
+    "drive-check",
+)
 
 
 class UsageError(Exception):
@@ -20,7 +31,7 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one clear line, exit 2 (argparse prints usage too)
+    def error(self, message: str) -> NoReturn:  # one clear line, exit 2 (argparse prints usage too)
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
 
@@ -31,9 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in SUBCOMMANDS:
         try:
-            module = importlib.import_module(f"backend.cli.{name}")
+            module_name = f"backend.cli.{name.replace('-', '_')}"  # drive-check → drive_check
+            module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            if exc.name == f"backend.cli.{name}":
+            if exc.name == module_name:
                 continue  # subcommand not part of this build
             raise
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)

@@ -40,6 +40,12 @@ class Reset(Command):
 
 
 @dataclass
+class ResetBike(Command):
+    """Virtual bike upright and straight; a latched FAULT/ESTOP is reset too if its cause is
+    gone (refused, nothing changed, if it is not)."""
+
+
+@dataclass
 class SetSpeed(Command):
     speed_m_s: float
     bike_model: Any  # core.sharp.DiscreteSharp, discretized by the caller
@@ -51,6 +57,7 @@ class ApplyDesign(Command):
 
     design: Any  # backend.control.blocks.ControlDesign
     parameters: Any = None  # backend.control.parameters.ParameterSet when a new set is applied
+    applied: Any = None  # backend.console.AppliedSettings: swapped with the design, one step
 
 
 @dataclass

@@ -20,15 +20,17 @@ from typing import Any
 
 from backend.control import commands as cmd
 from backend.control.blocks import ControlDesign, Estimates, estimators_initial, estimators_step
+from backend.control.events import EventLog
 from backend.control.faults import Fault, FaultCode
 from backend.control.identification_runs import IdentificationCapture, IdentificationPlan
+from backend.control.operator import OperatorLease
 from backend.control.ring import SampleRing
 from backend.control.telemetry import Mode, TelemetrySample
-from backend.rig.base import DriveStatus, Rig, RigFaultCode, RigMeasurement
-from backend.rig.codec import DriveFaultFlag
+from backend.rig.base import NO_READING, BusState, Rig, RigFaultCode, RigMeasurement, RigReading
 from backend.settings import Settings
 from backend.timing import PeriodicThread, TimingFigures, TimingWindow
 from core import haptic
+from core.rider import BikeView
 
 log = logging.getLogger(__name__)
 
@@ -47,11 +49,6 @@ _RIG_FAULTS: dict[RigFaultCode, FaultCode] = {
     RigFaultCode.UNKNOWN_FRAME: FaultCode.BUS_RECEIVE,
 }
 HEARTBEAT_PERIOD_S = 0.1
-
-
-def _drive_in_fault(status: DriveStatus) -> bool:
-    """The drive itself failed (not merely at its current limit or after a dropped frame)."""
-    return status.state == "fault" or bool(status.fault_flags & DriveFaultFlag.INTERNAL_ERROR)
 
 
 @dataclass(frozen=True)
@@ -81,6 +78,8 @@ class ControlRuntime:
         *,
         on_identification_done: Callable[[IdentificationCapture], None] | None = None,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
+        operator: OperatorLease | None = None,
+        events: EventLog | None = None,
     ) -> None:
         self.settings = settings
         self.rig = rig
@@ -89,8 +88,15 @@ class ControlRuntime:
         if abs(design.dt - self.dt) > 1e-12:
             raise ValueError(f"design dt {design.dt} does not match the loop period {self.dt}")
         self._design = design
+        self.applied: Any = None  # what the console built the running design from (opaque here)
+        self.commands_cancelled = 0  # timed out on the web side: skipped, never applied
         self._clock_ns = clock_ns
         self._on_identification_done = on_identification_done
+        # the deadman of RUN and IDENTIFY (judged every tick, see _check_operator)
+        self.operator = operator or OperatorLease(settings.safety.operator_timeout_s)
+        self._operator_alive = False  # as last judged by the loop (its operator_lost event)
+        # appends only (lock-free, no I/O): a writer thread of the EventLog does the files
+        self.events = events if events is not None else EventLog(None)
         self._commands: queue.SimpleQueue[cmd.Command] = queue.SimpleQueue()
         self._estop_requested = threading.Event()
         self.ring: SampleRing[TelemetrySample] = SampleRing(settings.loop.telemetry_ring_size)
@@ -123,6 +129,9 @@ class ControlRuntime:
         self._last_heartbeat_s = -math.inf
         self._last_measurement: RigMeasurement | None = None
         self._last_compute_s = 0.0
+        self._reading: RigReading = NO_READING  # this tick's one drain of the rig
+        # a rig on the simulation's clock is stepped by this loop: a host stall delays it
+        self._stepper = rig.stepper
         self.status = self._snapshot(0.0)
 
     # ----------------------------------------------------------------- web-side API
@@ -138,6 +147,17 @@ class ControlRuntime:
     @property
     def design(self) -> ControlDesign:
         return self._design
+
+    def lockstep_clock_ns(self) -> int:
+        """The time base of ticks called without deadlines (``seq · dt``): the operator
+        lease's clock in lockstep, so heartbeats and the deadman need no wall clock."""
+        return round(self._seq * self.dt * 1e9)
+
+    def bike_view(self) -> BikeView | None:
+        """The virtual bike (model, speed, state) while it runs (RUN), else None. Any thread:
+        two reference reads of immutable values; the simulated balancing rider watches this."""
+        hs, bike = self._haptic_state, self._design.bike
+        return None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x)
 
     def timing_figures(self) -> TimingFigures:
         return self.timing.figures()
@@ -168,6 +188,9 @@ class ControlRuntime:
     def _timed_tick(self, deadline_ns: int, lateness_ns: int) -> None:
         start = self._clock_ns()
         try:
+            if self._stepper is not None:  # one drive period per tick, time = simulation time
+                self._stepper.advance()
+                deadline_ns = self._stepper.now_ns()
             self.tick(deadline_ns, lateness_ns / 1e9)
         except Exception as exc:  # never let the loop thread die: fault and keep going safe
             log.exception("control tick raised")
@@ -192,11 +215,13 @@ class ControlRuntime:
             self._estop_requested.clear()
             self._enter_estop(t)
         self._drain_commands(t)
+        self._check_operator(t)
 
         # ---- read the rig
-        for rig_fault in self.rig.poll_faults():
+        reading = self._reading = self.rig.read()  # the one drain of the bus this tick
+        for rig_fault in reading.faults:
             self._latch(_RIG_FAULTS[rig_fault.code], f"{rig_fault.code}: {rig_fault.detail}", t)
-        m = self.rig.read_latest()
+        m = reading.measurement
         fresh = m is not None and m.sample_index != self._last_sample_index
         if fresh:
             assert m is not None
@@ -330,6 +355,36 @@ class ControlRuntime:
             compute_s=self._last_compute_s,
         )
 
+    def _check_operator(self, t: float) -> None:
+        """Deadman: RUN and IDENTIFY stop by the loop's own judgement when the operator's
+        heartbeats stop (IDLE, FAULT and ESTOP need nobody). The motor goes to zero this tick.
+        A lease that lapses, in any mode, is an ``operator_lost`` event."""
+        alive = self.operator.alive()
+        if alive != self._operator_alive:
+            self._operator_alive = alive
+            if not alive:
+                view = self.operator.view()
+                self.events.append(
+                    "operator_lost",
+                    f"operator {view.holder or '?'}: "
+                    f"no heartbeat for {self.operator.timeout_s:g} s",
+                    t,
+                    holder=view.holder,
+                )
+        if self._mode not in (Mode.RUN, Mode.IDENTIFY) or alive:
+            return
+        age = self.operator.age_ns()
+        since = "never" if age is None else f"for {age / 1e9:.3f} s"
+        self._latch(
+            FaultCode.OPERATOR_LOST,
+            f"no operator heartbeat {since} (limit {self.operator.timeout_s:g} s)",
+            t,
+        )
+
+    def _require_operator(self, what: str) -> None:
+        if not self.operator.alive():
+            raise cmd.CommandRefusedError("no_operator", self.operator.refusal(what))
+
     def _check_measurement(self, angle: float, current: float, velocity: float, t: float) -> None:
         sf = self.settings.safety
         if not (math.isfinite(angle) and math.isfinite(current)):
@@ -359,29 +414,24 @@ class ControlRuntime:
         code = fault.code
         m = self._last_measurement
         sf = self.settings.safety
-        status = self.rig.drive_status()
-        bus_state = getattr(self.rig, "bus_state", "active")
+        status = self._reading.status
+        bus_state = self._reading.bus_state or BusState.ACTIVE
         new_measurement = m is not None and m.sample_index != self._latch_sample_index
         new_status = status is not None and status.rx_time_ns != self._latch_status_rx_ns
         if code is FaultCode.SENSOR_STALE:
             return not (new_measurement and new_status)
         if code is FaultCode.BUS_OFF:
-            return bus_state == "bus_off" or not (new_measurement and new_status)
+            return bus_state is BusState.BUS_OFF or not (new_measurement and new_status)
         if code is FaultCode.BUS_ERROR_PASSIVE:
-            return bus_state != "active"
+            return bus_state is not BusState.ACTIVE
         if code is FaultCode.STEER_ANGLE_LIMIT:
             return m is None or abs(m.angle_rad) > sf.steer_trip_rad
         if code is FaultCode.OVERCURRENT:
             return m is None or abs(m.current_a) > sf.current_trip_a
         if code is FaultCode.DRIVE_FAULT:  # any flag: the status describes the last 100 ms
-            return (
-                not new_status
-                or status is None
-                or status.fault_flags != 0
-                or (status.state == "fault")
-            )
+            return not new_status or status is None or bool(status.faults) or status.in_fault
         if code is FaultCode.DRIVE_WATCHDOG:
-            return not new_status or status is None or _drive_in_fault(status)
+            return not new_status or status is None or status.in_fault
         return False
 
     def _latch(self, code: FaultCode, reason: str, t: float | None = None) -> None:
@@ -399,11 +449,14 @@ class ControlRuntime:
         self.fault_history.append(fault)
         self._mode = Mode.FAULT
         self._haptic_state = None
+        self.events.append(
+            "fault", f"{code.value}: {reason}", t, code=code.value, mode_before=fault.mode_before
+        )
 
     def _mark_latch(self) -> None:
         """Remember the data seen at the latch: a reset needs newer data for some faults."""
         m = self._last_measurement
-        status = self.rig.drive_status()
+        status = self._reading.status
         self._latch_sample_index = m.sample_index if m is not None else -1
         self._latch_status_rx_ns = status.rx_time_ns if status is not None else None
 
@@ -429,6 +482,7 @@ class ControlRuntime:
         self._mode = Mode.ESTOP
         self._haptic_state = None
         self.rig.send_estop()
+        self.events.append("estop", f"E-STOP (was {fault.mode_before})", t)
 
     # ----------------------------------------------------------------- identification
     def _identification_tick(self, t: float, angle: float, current: float) -> tuple[float, bool]:
@@ -448,6 +502,14 @@ class ControlRuntime:
 
     def _finish_identification(self) -> None:
         cap = self._capture
+        if cap is not None:
+            self.events.append(
+                "identification_end",
+                f"identification {cap.run_id}: excitation done",
+                self.status.time_s,
+                run_id=cap.run_id,
+                outcome="done",
+            )
         self._plan = None
         self._capture = None
         self._mode = Mode.IDLE
@@ -460,6 +522,13 @@ class ControlRuntime:
         if self._capture is not None:
             self._capture.aborted = why
             cap = self._capture
+            self.events.append(
+                "identification_end",
+                f"identification {cap.run_id} aborted: {why}",
+                self.status.time_s,
+                run_id=cap.run_id,
+                outcome="aborted",
+            )
             self._plan = None
             self._capture = None
             if self._on_identification_done is not None:
@@ -472,6 +541,9 @@ class ControlRuntime:
                 c = self._commands.get_nowait()
             except queue.Empty:
                 return
+            if not c.future.set_running_or_notify_cancel():
+                self.commands_cancelled += 1  # the caller gave up (503): never applied late
+                continue
             try:
                 result = self._apply(c, t)
             except cmd.CommandRefusedError as exc:
@@ -495,46 +567,56 @@ class ControlRuntime:
             m = self._last_measurement
             if m is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
-            status = self.rig.drive_status()
-            if status is not None and _drive_in_fault(status):
+            self._require_operator("arm")
+            status = self._reading.status
+            if status is not None and status.in_fault:
+                faults = ", ".join(sorted(status.faults)) or "no fault flags"
                 raise cmd.CommandRefusedError(
-                    "drive_fault", f"the drive reports {status.state} (flags {status.fault_flags})"
+                    "drive_fault", f"the drive reports {status.state} ({faults})"
                 )
             self._haptic_state = haptic.haptic_initial(m.angle_rad, self._design.bike)
             self._mode = Mode.RUN
+            self.events.append("arm", "armed: IDLE → RUN", t)
             return "armed"
         if isinstance(c, cmd.Disarm):
             if mode in (Mode.RUN, Mode.IDENTIFY):
                 self._abort_identification("disarmed")
                 self._mode = Mode.IDLE
                 self._haptic_state = None
+                self.events.append("disarm", f"disarmed: {mode.value} → IDLE", t)
             return "disarmed"
+        if isinstance(c, cmd.ResetBike):
+            if mode in (Mode.FAULT, Mode.ESTOP):
+                self._reset_latch(t)
+                self.events.append("bike_reset", "bike upright", t)
+                return "reset: bike upright, IDLE"
+            if mode is Mode.RUN and self._last_measurement is not None:
+                # upright and straight again; the reference blends from the bar's angle
+                self._haptic_state = haptic.haptic_initial(
+                    self._last_measurement.angle_rad, self._design.bike
+                )
+            self.events.append("bike_reset", "bike upright", t)
+            return "bike upright"
         if isinstance(c, cmd.Reset):
             if mode not in (Mode.FAULT, Mode.ESTOP):
                 return "nothing to reset"
-            assert self._fault is not None
-            for held in (self._fault, self._underlying_fault):
-                if held is not None and self._condition_holds(held):
-                    raise cmd.CommandRefusedError(
-                        "cause_present", f"{held.code} still holds: {held.remedy}"
-                    )
-            self._fault = None
-            self._underlying_fault = None
-            self._mode = Mode.IDLE
+            self._reset_latch(t)
             return "reset"
         if isinstance(c, cmd.SetSpeed):
             self._design = replace(self._design, bike=c.bike_model)
             return "speed set"  # the bike state keeps its meaning across speeds
         if isinstance(c, cmd.ApplyDesign):
             self._swap_design(c.design)
+            if c.applied is not None:
+                self.applied = c.applied  # the same step as the design: one truth for reads
             return "applied"
         if isinstance(c, cmd.SetRider):
-            setter = getattr(self.rig, "set_rider", None)
-            if setter is None:
+            rider = self.rig.rider
+            if rider is None:
                 raise cmd.CommandRefusedError(
                     "not_simulated", "the virtual rider exists only on the simulated rig"
                 )
-            setter(c.profile)
+            rider.set_rider(c.profile)
             return "rider set"
         if isinstance(c, cmd.StartIdentification):
             if self._capture is not None:
@@ -547,10 +629,17 @@ class ControlRuntime:
                 )
             if self._last_measurement is None:
                 raise cmd.CommandRefusedError("no_measurement", "no measurement from the rig yet")
+            self._require_operator("identification")
             self._plan = c.plan
             self._capture = IdentificationCapture.for_plan(c.plan)
             self._ident_index = 0
             self._mode = Mode.IDENTIFY
+            self.events.append(
+                "identification_start",
+                f"identification {c.plan.run_id} started",
+                t,
+                run_id=c.plan.run_id,
+            )
             return "started"
         if isinstance(c, cmd.AbortIdentification):
             if self._capture is None or self._capture.run_id != c.run_id:
@@ -559,6 +648,19 @@ class ControlRuntime:
             self._mode = Mode.IDLE
             return "aborted"
         raise TypeError(f"unknown command {c!r}")
+
+    def _reset_latch(self, t: float) -> None:
+        """FAULT/ESTOP → IDLE, refused (nothing changed) while a latched cause still holds."""
+        assert self._fault is not None
+        for held in (self._fault, self._underlying_fault):
+            if held is not None and self._condition_holds(held):
+                raise cmd.CommandRefusedError(
+                    "cause_present", f"{held.code} still holds: {held.remedy}"
+                )
+        self.events.append("reset", f"reset: {self._fault.code.value} cleared → IDLE", t)
+        self._fault = None
+        self._underlying_fault = None
+        self._mode = Mode.IDLE
 
     def _swap_design(self, new: ControlDesign) -> None:
         """Bumpless: estimators restart from the current measurement and torque estimate, the
@@ -580,7 +682,7 @@ class ControlRuntime:
 
     # ----------------------------------------------------------------- status
     def _snapshot(self, t: float) -> StatusSnapshot:
-        status = self.rig.drive_status()
+        status = self._reading.status
         plan = self._plan
         return StatusSnapshot(
             mode=self._mode,

@@ -3,7 +3,9 @@
 from backend.api.routes import (
     commands,
     control,
+    events,
     identification,
+    operator,
     parameters,
     recordings,
     sim,
@@ -15,11 +17,13 @@ ROUTERS = (
     system.router,
     telemetry.router,
     commands.router,
+    operator.router,
     control.router,
     sim.router,
     identification.router,
     parameters.router,
     recordings.router,
+    events.router,
 )
 
 __all__ = ["ROUTERS"]

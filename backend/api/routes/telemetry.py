@@ -35,7 +35,8 @@ def telemetry(
 
 @router.websocket("/api/stream")
 async def stream(ws: WebSocket, decimation: int = 1, since: int | None = None) -> None:
-    """Push samples (every ``decimation``-th seq) with their sequence numbers, and status.
+    """Push samples (every ``decimation``-th seq) with their sequence numbers, status, and
+    events (the newest ones at connect, then each new one).
 
     One broadcast for all clients (``StreamHub``); a client that falls ~2 s behind is closed
     with 1013, and past ``server.max_stream_clients`` a new one is refused."""
