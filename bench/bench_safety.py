@@ -26,6 +26,7 @@ Prints a markdown table and writes bench/results/safety.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -34,6 +35,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,6 +75,9 @@ class Served:
             **os.environ,
             "COUNTERSTEER_PATHS__DATA_DIR": str(data_dir),
             "COUNTERSTEER_SERVER__TOKEN": TOKEN,
+            # the operator deadman (RUN needs a heartbeat lease) is not this bench's subject:
+            # a lease the loads starve for less than a minute must not end RUN
+            "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "60",
             **(env or {}),
         }
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
@@ -92,6 +97,16 @@ class Served:
         )
         wait_until(self._healthy, 60, "console started", 0.2)
         self.estop_url = self.call("GET", "/api/status").json()["estop_url"]
+        self._beating = threading.Event()
+        self._beater = threading.Thread(target=self._beat, name="operator", daemon=True)
+        self._beater.start()
+
+    def _beat(self) -> None:
+        """The operator's lease, renewed every 0.2 s (on fresh connections: floods close idle
+        ones)."""
+        while not self._beating.wait(0.2):
+            with contextlib.suppress(httpx.HTTPError):
+                self.api.post("/api/operator/heartbeat", json={"holder": "bench"}, timeout=2)
 
     def _healthy(self) -> bool:
         if self.proc.poll() is not None:
@@ -146,6 +161,8 @@ class Served:
         return self.log_path.read_text(errors="replace")
 
     def stop(self) -> None:
+        self._beating.set()
+        self._beater.join(5)
         self.api.close()
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)

@@ -66,6 +66,9 @@ SHARED_ENV = {
     "COUNTERSTEER_SERVER__TOKEN": SHARED_TOKEN,
     "COUNTERSTEER_SERVER__MAX_CONNECTIONS": "128",
     "COUNTERSTEER_SERVER__HEADER_TIMEOUT_S": "0.5",
+    # the floods here also starve the test's operator heartbeats: the deadman (tested on its
+    # own in test_operator_deadman.py) must not be what ends RUN in these tests
+    "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "60",
 }
 
 
