@@ -26,6 +26,7 @@ Prints a markdown table and writes bench/results/safety.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -34,6 +35,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,6 +75,9 @@ class Served:
             **os.environ,
             "COUNTERSTEER_PATHS__DATA_DIR": str(data_dir),
             "COUNTERSTEER_SERVER__TOKEN": TOKEN,
+            # the operator deadman (RUN needs a heartbeat lease) is not this bench's subject:
+            # a lease the loads starve for less than a minute must not end RUN
+            "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "60",
             **(env or {}),
         }
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
@@ -92,6 +97,16 @@ class Served:
         )
         wait_until(self._healthy, 60, "console started", 0.2)
         self.estop_url = self.call("GET", "/api/status").json()["estop_url"]
+        self._beating = threading.Event()
+        self._beater = threading.Thread(target=self._beat, name="operator", daemon=True)
+        self._beater.start()
+
+    def _beat(self) -> None:
+        """The operator's lease, renewed every 0.2 s (on fresh connections: floods close idle
+        ones)."""
+        while not self._beating.wait(0.2):
+            with contextlib.suppress(httpx.HTTPError):
+                self.api.post("/api/operator/heartbeat", json={"holder": "bench"}, timeout=2)
 
     def _healthy(self) -> bool:
         if self.proc.poll() is not None:
@@ -146,6 +161,8 @@ class Served:
         return self.log_path.read_text(errors="replace")
 
     def stop(self) -> None:
+        self._beating.set()
+        self._beater.join(5)
         self.api.close()
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
@@ -164,7 +181,7 @@ class Row:
     rtt_s: list[float] = field(default_factory=list)
     ticks: list[int] = field(default_factory=list)
     failed: int = 0
-    arm_failures: int = 0  # RUN not reached over REST under the load (the e-stop not tried)
+    arm_failures: int = 0  # RUN not reached (REST unreachable, or a fault held): not tried
     lateness_p99_s: float = float("nan")
     lateness_max_s: float = float("nan")
     faults: dict[str, int] = field(default_factory=dict)
@@ -220,6 +237,13 @@ def measure(name: str, make_load: Any, trials: int, seconds: float, env: dict[st
             late = [s["lateness_s"] for s in samples if s["lateness_s"] is not None]
             row.lateness_p99_s = quantile(late, 0.99)
             row.lateness_max_s = max(late) if late else float("nan")
+            metrics = srv.call("GET", "/metrics").text
+            row.load_stats["server"] = {
+                ln.split("{", 1)[1].split("}")[0]: int(float(ln.rsplit(" ", 1)[1]))
+                for ln in metrics.splitlines()
+                if ln.startswith(("countersteer_connections_total", "countersteer_stream_"))
+                and "{" in ln
+            }
             for f in srv.status()["fault_history"]:
                 if f["code"] != "ESTOP" and f["time_s"] >= t0:
                     row.faults[f["code"]] = row.faults.get(f["code"], 0) + 1
@@ -320,7 +344,7 @@ def table(rows: list[Row]) -> list[str]:
         faults = ", ".join(f"{k} ×{v}" for k, v in r.faults.items()) or "none"
         lines.append(
             f"| {r.load} | {r.detail} | {len(r.rtt_s)} ok, {r.failed} failed"
-            f"{f', {r.arm_failures} not armed (REST unreachable)' if r.arm_failures else ''} | "
+            f"{f', {r.arm_failures} trials not re-armed' if r.arm_failures else ''} | "
             f"{quantile(ms, 0.5):.1f} / {quantile(ms, 0.99):.1f} / {worst:.1f} | "
             f"{ticks} | {1000 * r.lateness_p99_s:.2f} / {1000 * r.lateness_max_s:.1f} | {faults} |"
         )
@@ -347,7 +371,10 @@ def main() -> int:
         if args.only and name not in args.only:
             continue
         print(f"load {name} ...", flush=True)
-        row = measure(name, make, args.trials, args.seconds, env)
+        try:
+            row = measure(name, make, args.trials, args.seconds, env)
+        except Exception as exc:  # one load that cannot run must not lose the others' rows
+            row = Row(name, load_stats={"error": f"{type(exc).__name__}: {exc}"})
         row.detail = detail
         rows.append(row)
         print("\n".join(table([row])[2:]), "\n   ", json.dumps(row.load_stats), flush=True)
