@@ -200,9 +200,10 @@ class Console:
         driving = rt.status.mode.value in ("RUN", "IDENTIFY")
         if driving:
             rt.request_estop()
-        if self.lockstep:  # no thread: the console takes the tick itself, if it matters
+        stepper = self.rig.stepper
+        if self.lockstep and stepper is not None:  # no thread: take the tick, if it matters
             if driving or self.recorder.active is not None:
-                self.rig.advance()  # type: ignore[attr-defined]
+                stepper.advance()
                 rt.tick()
             return
         if not rt.running:
