@@ -17,6 +17,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -62,8 +63,19 @@ async def _http_error(request: Request, exc: Exception) -> JSONResponse:
     code = _FRAMEWORK_CODES.get(exc.status_code, "http_error")
     response = error_response(exc.status_code, code, str(exc.detail))
     if exc.headers:
-        response.headers.update(exc.headers)  # e.g. a 405's Allow
+        response.headers.update(exc.headers)
+    if exc.status_code == 405:
+        # every method of the path, not only those of the first route that matched it
+        response.headers["Allow"] = ", ".join(_allowed_methods(request))
     return response
+
+
+def _allowed_methods(request: Request) -> list[str]:
+    methods: set[str] = set()
+    for path_regex, route_methods in request.app.state.route_methods:
+        if path_regex.match(request.url.path):
+            methods |= route_methods
+    return sorted(methods)
 
 
 async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
@@ -183,6 +195,13 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
     app.add_exception_handler(RequestValidationError, _validation_error)
     for router in ROUTERS:
         app.include_router(router)
+    # (path pattern, methods) of every route, for the Allow of a 405
+    app.state.route_methods = [
+        (route.path_regex, set(route.methods or ()))
+        for router in ROUTERS
+        for route in router.routes
+        if isinstance(route, APIRoute)
+    ]
     app.openapi = lambda: _openapi(app, console)  # type: ignore[method-assign]
 
     # the dashboard and the API page
