@@ -201,7 +201,7 @@ class Console:
         if driving:
             rt.request_estop()
         stepper = self.rig.stepper
-        if self.lockstep and stepper is not None:  # no thread: the console takes the tick
+        if self.lockstep and stepper is not None:  # no thread: take the tick, if it matters
             if driving or self.recorder.active is not None:
                 stepper.advance()
                 rt.tick()
