@@ -32,7 +32,8 @@ from backend.rig.base import Rig
 from backend.rigfile import RigConstants, default_rig_constants, load_handlebar_toml
 from backend.settings import Settings
 from backend.sharp_config import load_sharp_params
-from core import pid, sharp
+from core import pid
+from core import vehicle as vh
 from core.handlebar import HandlebarParams
 from core.rider import RiderProfile
 
@@ -91,6 +92,7 @@ class Console:
             )
         self.sensor_config = load_handlebar_toml()
         self.sharp_params = load_sharp_params()
+        self.vehicle_name = settings.bike.vehicle  # core.vehicle.VEHICLES; PUT /api/vehicle
         self.param_store = ParameterStore(self.data_dir)
         applied = AppliedSettings(
             gains=pid.PidGains(**settings.pid.model_dump()),
@@ -249,7 +251,7 @@ class Console:
             dt=self.dt,
             gains=gains,
             observer=obs,
-            bike=sharp.discretize(self.sharp_params, speed_m_s, self.dt),
+            bike=self._bike(self.vehicle_name, speed_m_s),
             sensors=self.sensor_config,
             torque_random_walk_nm_per_sqrt_s=self.settings.observer.torque_random_walk_nm_per_sqrt_s,
             direct_cutoff_hz=self.settings.direct.derivative_cutoff_hz,
@@ -325,19 +327,50 @@ class Console:
         """Virtual bike upright; a latched fault whose cause is gone is reset too."""
         return self._mode_command(cmd.ResetBike())
 
+    def vehicle_params(self, name: str) -> Any:
+        """The parameters of a registered vehicle: Sharp's from config/sharp1971.toml, the
+        others' defaults (the Whipple benchmark bicycle of Meijaard et al. 2007, Table 1)."""
+        kind = vh.VEHICLES.get(name)
+        if kind.default_params is None:
+            return self.sharp_params
+        return kind.default_params()
+
+    def speed_range(self, name: str) -> tuple[float, float]:
+        """The speeds allowed for vehicle ``name``: the settings' range within the model's."""
+        b, kind = self.settings.bike, vh.VEHICLES.get(name)
+        return max(b.min_speed_m_s, kind.min_speed_m_s), min(b.max_speed_m_s, kind.max_speed_m_s)
+
+    def _bike(self, name: str, speed_m_s: float) -> vh.DiscreteVehicle:
+        return vh.discretize(name, self.vehicle_params(name), speed_m_s, self.dt)
+
     def set_speed(self, speed_m_s: float) -> float:
-        b = self.settings.bike
-        if not (math.isfinite(speed_m_s) and b.min_speed_m_s <= speed_m_s <= b.max_speed_m_s):
+        return self.set_bike(self.vehicle_name, speed_m_s)[1]
+
+    def set_vehicle(self, name: str) -> tuple[str, float]:
+        """Switch the virtual bike (refused while armed: the bike state restarts upright)."""
+        speed = self.runtime.design.bike.speed_m_s
+        if name not in vh.VEHICLES:
+            known = ", ".join(vh.VEHICLES.names())
+            raise ConsoleError("validation_error", f"unknown vehicle {name!r}; known: {known}", 422)
+        low, high = self.speed_range(name)
+        return self.set_bike(name, min(max(speed, low), high))
+
+    def set_bike(self, name: str, speed_m_s: float) -> tuple[str, float]:
+        low, high = self.speed_range(name)
+        if not (math.isfinite(speed_m_s) and low <= speed_m_s <= high):
             raise ConsoleError(
-                "speed_out_of_range",
-                f"speed must be within [{b.min_speed_m_s}, {b.max_speed_m_s}] m/s",
-                422,
+                "speed_out_of_range", f"speed must be within [{low:g}, {high:g}] m/s", 422
             )
-        model = sharp.discretize(self.sharp_params, float(speed_m_s), self.dt)
+        model = self._bike(name, float(speed_m_s))
         with self._settings_lock:
             self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
-        self._event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
-        return float(speed_m_s)
+            changed = name != self.vehicle_name
+            self.vehicle_name = name
+        if changed:
+            self._event("vehicle", f"vehicle {name} at {speed_m_s:g} m/s", vehicle=name)
+        else:
+            self._event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
+        return name, float(speed_m_s)
 
     def check_gains(self, gains: pid.PidGains) -> list[complex]:
         try:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Literal
 
 from pydantic import (
     BaseModel,
@@ -22,6 +21,7 @@ from pydantic_settings import (
 )
 from pydantic_settings import SettingsError as PydanticSettingsError
 
+from backend.kinds import ObserverKindName, VehicleName
 from backend.paths import config_dir
 
 
@@ -32,7 +32,8 @@ class _Section(BaseModel):
 class LoopSettings(_Section):
     rate_hz: float = Field(100.0, gt=0.0, le=2000.0)
     switch_interval_s: float = Field(0.0005, gt=0.0, le=0.1)
-    realtime_priority: int = Field(0, ge=0, le=99)
+    # SCHED_FIFO for the loop thread (refused without CAP_SYS_NICE: logged, normal priority)
+    realtime_priority: int = Field(50, ge=0, le=99)
     telemetry_ring_size: int = Field(30000, ge=100, le=10_000_000)
 
 
@@ -80,6 +81,7 @@ class RigSettings(_Section):
 
 
 class BikeSettings(_Section):
+    vehicle: VehicleName = "sharp1971"  # a name of core.vehicle.VEHICLES
     speed_m_s: float = Field(20.0, gt=0.0)
     min_speed_m_s: float = Field(2.0, gt=0.0)
     max_speed_m_s: float = Field(60.0, gt=0.0)
@@ -101,7 +103,7 @@ class PidSettings(_Section):
 
 
 class ObserverSettings(_Section):
-    kind: Literal["luenberger", "kalman"] = "luenberger"
+    kind: ObserverKindName = "luenberger"  # an observer of core.estimators.ESTIMATORS
     settling_time_s: float = Field(0.2, gt=0.0)
     overshoot: float = Field(0.05, gt=0.0, lt=1.0)
     torque_random_walk_nm_per_sqrt_s: float = Field(2.0, gt=0.0)

@@ -36,16 +36,19 @@ clamped to a human's strength; the simulated rig adds it to the profile
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-from core import sharp
+from core.registry import Registry
+from core.vehicle import VEHICLES
 
 __all__ = [
+    "RIDERS",
     "RIDER_KINDS",
     "BalanceWeights",
     "BalancingRider",
@@ -56,8 +59,6 @@ __all__ = [
     "design_balancing_rider",
     "rider_torque",
 ]
-
-RIDER_KINDS = ("hands_off", "step", "sine", "ramp", "blocked")
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,7 @@ class RiderProfile:
     def __post_init__(self) -> None:
         if not isinstance(self.balance, bool):
             raise ValueError(f"RiderProfile.balance must be a bool, got {self.balance!r}")
-        if self.kind not in RIDER_KINDS:
+        if self.kind not in RIDERS:
             raise ValueError(f"unknown rider kind {self.kind!r}; expected one of {RIDER_KINDS}")
         for name in (
             "torque_nm",
@@ -134,24 +135,50 @@ def rider_torque(profile: RiderProfile, t_s: float, theta_rad: float, omega_rad_
     """
     if t_s < profile.start_s:
         return 0.0
-    kind = profile.kind
-    if kind == "hands_off":
-        return 0.0
-    if kind == "step":
-        return float(profile.torque_nm)
-    if kind == "sine":
-        return profile.torque_nm * math.sin(
-            2.0 * math.pi * profile.frequency_hz * (t_s - profile.start_s)
-        )
-    if kind == "ramp":
-        ceiling = abs(profile.torque_nm)
-        magnitude = min(profile.ramp_rate_nm_per_s * (t_s - profile.start_s), ceiling)
-        return math.copysign(magnitude, profile.torque_nm)
-    # "blocked": a spring-damper grip (section 5)
-    return (
-        -profile.stiffness_nm_per_rad * (theta_rad - profile.hold_angle_rad)
-        - profile.damping_nm_s_per_rad * omega_rad_s
+    return RIDERS.get(profile.kind)(profile, t_s - profile.start_s, theta_rad, omega_rad_s)
+
+
+def _hands_off(p: RiderProfile, t_s: float, theta_rad: float, omega_rad_s: float) -> float:
+    return 0.0
+
+
+def _step(p: RiderProfile, t_s: float, theta_rad: float, omega_rad_s: float) -> float:
+    return float(p.torque_nm)
+
+
+def _sine(p: RiderProfile, t_s: float, theta_rad: float, omega_rad_s: float) -> float:
+    return p.torque_nm * math.sin(2.0 * math.pi * p.frequency_hz * t_s)
+
+
+def _ramp(p: RiderProfile, t_s: float, theta_rad: float, omega_rad_s: float) -> float:
+    magnitude = min(p.ramp_rate_nm_per_s * t_s, abs(p.torque_nm))
+    return math.copysign(magnitude, p.torque_nm)
+
+
+def _blocked(p: RiderProfile, t_s: float, theta_rad: float, omega_rad_s: float) -> float:
+    # a spring-damper grip (section 5)
+    return -p.stiffness_nm_per_rad * (theta_rad - p.hold_angle_rad) - p.damping_nm_s_per_rad * (
+        omega_rad_s
     )
+
+
+# Each kind once: its torque law of (profile, time since start_s, θ_h, θ̇_h). The settings, the
+# API's enum and the dashboard's choices read the names from here.
+TorqueLaw = Callable[[RiderProfile, float, float, float], float]
+RIDERS: Registry[TorqueLaw] = Registry("rider profile")
+RIDERS.register("hands_off", _hands_off, label="hands off", description="τ_h = 0")
+RIDERS.register("step", _step, label="step", description="τ_h = torque from start_s on (Fig. 8)")
+RIDERS.register("sine", _sine, label="sine", description="τ_h = torque · sin(2π f (t − start_s))")
+RIDERS.register(
+    "ramp", _ramp, label="ramp", description="rises at the ramp rate to the torque, then holds"
+)
+RIDERS.register(
+    "blocked",
+    _blocked,
+    label="blocked",
+    description="the rider holds the bar: a stiff spring-damper at the hold angle (section 5)",
+)
+RIDER_KINDS: tuple[str, ...] = RIDERS.names()
 
 
 # --- The balancing rider ------------------------------------------------------------------
@@ -183,63 +210,81 @@ class BalanceWeights:
 class BikeView(NamedTuple):
     """What the balancing rider sees of the virtual bike: the machine, its speed, its state."""
 
-    params: sharp.SharpParams
+    params: Any  # the vehicle's parameters (core.sharp.SharpParams for "sharp1971")
     speed_m_s: float
-    state: np.ndarray  # Sharp state [v, δ, φ, Y_r, Y_f, r, δ̇, φ̇, ψ]
+    state: np.ndarray  # the vehicle's state (Sharp: [v, δ, φ, Y_r, Y_f, r, δ̇, φ̇, ψ])
+    vehicle: str = "sharp1971"  # its name in core.vehicle.VEHICLES
 
 
 @dataclass(frozen=True, eq=False)
 class BalancingRider:
-    """``τ_b = -K x[:8]`` (read-only ``gain``, shape (8,)), saturated at ``±max_torque_nm``."""
+    """``τ_b = -K x[:n]`` (read-only ``gain`` over the vehicle's ``n`` dynamic states; 8 for
+    Sharp's), saturated at ``±max_torque_nm``."""
 
     speed_m_s: float
     gain: np.ndarray
     max_torque_nm: float
+    vehicle: str = "sharp1971"
 
 
 @lru_cache(maxsize=128)
 def design_balancing_rider(
-    params: sharp.SharpParams, speed_m_s: float, weights: BalanceWeights = BalanceWeights()
+    params: Any,
+    speed_m_s: float,
+    weights: BalanceWeights = BalanceWeights(),
+    vehicle: str = "sharp1971",
 ) -> BalancingRider:
-    """LQR state feedback on the continuous Sharp model (eq. 1) at ``speed_m_s``, cached.
+    """LQR state feedback on the vehicle's continuous model (Sharp: eq. 1) at ``speed_m_s``,
+    cached.
 
-    ``ẋ = A x + B τ`` with ``τ = -K x`` minimises ``∫ xᵀQx + Rτ² dt``; one Riccati solve
+    ``ẋ = A x + B τ`` with ``τ = -K x`` minimises ``∫ xᵀQx + Rτ² dt``, ``Q = Hᵀ W H`` with
+    ``H`` the roll, roll-rate and yaw-rate rows over the dynamic states; one Riccati solve
     (~1 ms), so a speed change costs one design the first time only.
     """
-    A, B = sharp.continuous_model(params, float(speed_m_s))
-    n = sharp.N_DYNAMIC
+    kind = VEHICLES.get(vehicle)
+    A, B = kind.continuous_model(params, float(speed_m_s))
+    n = kind.n_dynamic
     A, B = A[:n, :n], B[:n]
-    q = np.zeros(n)
-    q[sharp.PHI] = 1.0 / weights.roll_rad**2
-    q[sharp.PHI_RATE] = 1.0 / weights.roll_rate_rad_s**2
-    q[sharp.YAW_RATE] = 1.0 / weights.yaw_rate_rad_s**2
+    H = kind.balance_rows(params, float(speed_m_s))
+    w = np.array(
+        [
+            1.0 / weights.roll_rad**2,
+            1.0 / weights.roll_rate_rad_s**2,
+            1.0 / weights.yaw_rate_rad_s**2,
+        ]
+    )
+    Q = H.T @ np.diag(w) @ H
     R = np.array([[1.0 / weights.torque_nm**2]])
-    P = solve_continuous_are(A, B, np.diag(q), R)
+    P = solve_continuous_are(A, B, Q, R)
     gain = np.linalg.solve(R, B.T @ P)[0]
     gain.flags.writeable = False
     return BalancingRider(
-        speed_m_s=float(speed_m_s), gain=gain, max_torque_nm=weights.max_torque_nm
+        speed_m_s=float(speed_m_s),
+        gain=gain,
+        max_torque_nm=weights.max_torque_nm,
+        vehicle=vehicle,
     )
 
 
 def balance_torque(rider: BalancingRider, bike_x: np.ndarray) -> float:
-    """The balancing rider's torque [N m] for the Sharp state ``bike_x`` (9 or 8 entries)."""
-    tau = -float(rider.gain @ np.asarray(bike_x, dtype=float)[: sharp.N_DYNAMIC])
+    """The balancing rider's torque [N m] for the vehicle state ``bike_x`` (Sharp: 9 or 8)."""
+    tau = -float(rider.gain @ np.asarray(bike_x, dtype=float)[: rider.gain.size])
     if not math.isfinite(tau):
         return 0.0
     return min(max(tau, -rider.max_torque_nm), rider.max_torque_nm)
 
 
 def balancing_closed_loop(
-    params: sharp.SharpParams, rider: BalancingRider, torque_lag_s: float = 0.0
+    params: Any, rider: BalancingRider, torque_lag_s: float = 0.0
 ) -> np.ndarray:
     """Eigenvalues [1/s] of the bike with the rider's feedback (no saturation).
 
     ``torque_lag_s > 0`` puts a first-order lag between the rider and the bike: the rider
     torque reaches the Sharp model through the torque observer (settling ~0.2 s, paper 4.3).
     """
-    A, B = sharp.continuous_model(params, rider.speed_m_s)
-    n = sharp.N_DYNAMIC
+    kind = VEHICLES.get(rider.vehicle)
+    A, B = kind.continuous_model(params, rider.speed_m_s)
+    n = kind.n_dynamic
     A, b = A[:n, :n], B[:n, 0]
     if torque_lag_s <= 0.0:
         return np.linalg.eigvals(A - np.outer(b, rider.gain))

@@ -367,6 +367,19 @@ class DiscreteSharp:
     dt: float
     Ad: np.ndarray
     Bd: np.ndarray
+    vehicle: str = "sharp1971"  # its name in core.vehicle.VEHICLES
+    n_dynamic: int = N_DYNAMIC
+
+    @property
+    def C(self) -> np.ndarray:
+        """The outputs of core.vehicle.OUTPUTS: δ, δ̇, φ, ψ, ψ̇, v."""
+        return _OUTPUT_MATRIX
+
+
+_OUTPUT_MATRIX = np.zeros((6, N_STATES))
+for _row, _state in enumerate((DELTA, DELTA_RATE, PHI, PSI, YAW_RATE, V_LAT)):
+    _OUTPUT_MATRIX[_row, _state] = 1.0
+_OUTPUT_MATRIX.flags.writeable = False
 
 
 @lru_cache(maxsize=256)

@@ -8,7 +8,7 @@ import { IdentificationPanel } from "./panels/identification.js";
 import { ObserverPanel } from "./panels/observer.js";
 import { ParametersPanel } from "./panels/parameters.js";
 import { RecordingsPanel } from "./panels/recordings.js";
-import { RiderPanel, SpeedPanel } from "./panels/bike.js";
+import { RiderPanel, SpeedPanel, VehiclePanel } from "./panels/bike.js";
 import { ViewerPanel } from "./panels/viewer.js";
 import { OperatorHeartbeat } from "./operator.js";
 import { StatusBar, toast } from "./status.js";
@@ -21,6 +21,7 @@ const BACKFILL_MAX_S = 60; // on load, the plots start with the last window (up 
 const plots = new LivePlots($("plots"), { windowS: Number($("window").value) });
 const panels = {
   speed: new SpeedPanel($("panel-speed")),
+  vehicle: new VehiclePanel($("panel-speed")),
   rider: new RiderPanel($("panel-rider")),
   gains: new GainsPanel($("panel-gains")),
   observer: new ObserverPanel($("panel-observer")),
@@ -54,6 +55,7 @@ const stream = new Stream({
   onStatus: (status) => {
     statusBar.update(status);
     panels.speed.update(status);
+    panels.vehicle.update(status);
     panels.rider.update(status);
     panels.parameters.update(status);
     panels.recordings.update(status);

@@ -88,7 +88,7 @@ CASES = [
     Bad(
         "unknown-key",
         ("loop.rat_hz", "countersteer.toml"),
-        replace_in("countersteer.toml", "rate_hz = 100.0", "rate_hz = 100.0\nrat_hz = 5"),
+        replace_in("countersteer.toml", "# rate_hz = 100.0", "rate_hz = 100.0\nrat_hz = 5"),
     ),
     Bad(
         "unknown-section",
@@ -98,17 +98,19 @@ CASES = [
     Bad(
         "wrong-type",
         ("loop.rate_hz", "valid number"),
-        replace_in("countersteer.toml", "rate_hz = 100.0", 'rate_hz = "fast"'),
+        replace_in("countersteer.toml", "# rate_hz = 100.0", 'rate_hz = "fast"'),
     ),
     Bad(
         "out-of-range",
         ("loop.rate_hz", "greater than 0"),
-        replace_in("countersteer.toml", "rate_hz = 100.0", "rate_hz = 0"),
+        replace_in("countersteer.toml", "# rate_hz = 100.0", "rate_hz = 0"),
     ),
     Bad(
         "inconsistent-limits",
         ("steer_soft_limit_rad must be below steer_trip_rad",),
-        replace_in("countersteer.toml", "steer_soft_limit_rad = 0.6", "steer_soft_limit_rad = 0.9"),
+        replace_in(
+            "countersteer.toml", "# steer_soft_limit_rad = 0.6", "steer_soft_limit_rad = 0.9"
+        ),
     ),
     # ---- environment values
     Bad(

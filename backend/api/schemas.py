@@ -7,6 +7,7 @@ from typing import Any, Literal, get_type_hints
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from backend.control.telemetry import TelemetrySample
+from backend.kinds import ObserverKindName, RiderKindName, VehicleName
 
 
 class Body(BaseModel):
@@ -82,6 +83,34 @@ class CommandResult(BaseModel):
     message: str = Field(examples=["armed"])
 
 
+class VehicleBody(Body):
+    vehicle: VehicleName = Field(examples=["whipple"])
+
+
+class VehicleView(BaseModel):
+    vehicle: str
+    speed_m_s: float
+
+
+class KindChoice(BaseModel):
+    name: str
+    label: str
+    description: str
+
+
+class KindList(BaseModel):
+    default: str
+    choices: list[KindChoice]
+
+
+class Kinds(BaseModel):
+    observers: KindList
+    estimators: KindList
+    riders: KindList
+    vehicles: KindList
+    rigs: KindList
+
+
 class SpeedBody(Body):
     speed_m_s: float = Field(gt=0.0, allow_inf_nan=False, examples=[20.0])
 
@@ -113,7 +142,7 @@ class PoleIn(Body):
 
 
 class ObserverUpdate(Body):
-    kind: Literal["luenberger", "kalman"] | None = None
+    kind: ObserverKindName | None = None
     settling_time_s: float | None = Field(
         None, gt=0.0, le=10.0, allow_inf_nan=False, examples=[0.2]
     )
@@ -131,7 +160,7 @@ class ObserverView(BaseModel):
 
 
 class RiderBody(Body):
-    profile: Literal["hands_off", "step", "sine", "ramp", "blocked"] = Field(examples=["step"])
+    profile: RiderKindName = Field(examples=["step"])
     torque_nm: float = Field(0.0, ge=-50.0, le=50.0, allow_inf_nan=False, examples=[10.0])
     start_s: float = Field(0.0, ge=0.0, allow_inf_nan=False)
     frequency_hz: float = Field(0.5, gt=0.0, le=20.0, allow_inf_nan=False)
@@ -277,6 +306,7 @@ class Status(View):
     fault: Fault | None
     fault_history: list[Fault]
     speed_m_s: float
+    vehicle: str = Field("sharp1971", description="the virtual bike: a name of GET /api/kinds")
     rig_kind: str
     rate_hz: float
     time_s: float

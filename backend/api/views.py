@@ -46,6 +46,7 @@ def status_dict(
         "fault": st.fault.as_dict() if st.fault else None,
         "fault_history": [f.as_dict() for f in list(rt.fault_history)[-20:]],
         "speed_m_s": st.speed_m_s,
+        "vehicle": console.vehicle_name,
         "rig_kind": st.rig_kind,
         "rate_hz": st.rate_hz,
         "time_s": st.time_s,

@@ -2,28 +2,31 @@
 
 Designs (pole placement, DARE, ZOH) happen here, at configuration time and in the caller's
 thread; the loop only calls the pure ``*_step`` functions of core/ on what is bundled.
-Both observers and the direct estimate run every tick, so switching observer kind is bumpless
-and all three can be compared live.
+Every estimator of ``core.estimators.ESTIMATORS`` runs every tick, so switching observer kind
+is bumpless and all of them can be compared live.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from backend.rigfile import HandlebarConfig
-from core import direct as dr
 from core import friction as fr
 from core import observer as ob
-from core import pid, sharp
+from core import pid
+from core import vehicle as vh
+from core.estimators import ESTIMATORS, OBSERVER_KINDS, EstimatorContext
 from core.handlebar import HandlebarParams
 
 
 @dataclass(frozen=True)
 class ObserverConfig:
-    kind: str  # "luenberger" | "kalman": which estimate feeds the bike
+    kind: str  # one of core.estimators.OBSERVER_KINDS: which estimate feeds the bike
     settling_time_s: float
     overshoot: float
     poles: tuple[complex, ...] | None  # explicit discrete Luenberger poles, else from the spec
@@ -41,11 +44,24 @@ class ObserverConfig:
 
 @dataclass(frozen=True)
 class EstimatorBank:
-    """The three rider-torque estimators, run together on every sample."""
+    """Every registered rider-torque estimator, designed, by name; run together every sample."""
 
-    luenberger: ob.TorqueObserver
-    kalman: ob.TorqueObserver
-    direct: dr.DirectEstimator
+    designed: Mapping[str, Any]
+
+    def __getitem__(self, name: str) -> Any:
+        return self.designed[name]
+
+    @property
+    def luenberger(self) -> ob.TorqueObserver:
+        return self.designed["luenberger"]
+
+    @property
+    def kalman(self) -> ob.TorqueObserver:
+        return self.designed["kalman"]
+
+    @property
+    def direct(self) -> Any:
+        return self.designed["direct"]
 
 
 @dataclass(frozen=True)
@@ -55,7 +71,7 @@ class ControlDesign:
     observer_kind: str
     estimators: EstimatorBank
     pid: pid.PidGains
-    bike: sharp.DiscreteSharp
+    bike: vh.DiscreteVehicle
 
 
 def build_estimators(
@@ -69,7 +85,7 @@ def build_estimators(
     coulomb_nm: tuple[float, float] | None = None,
     delay_s: float = 0.0,
 ) -> EstimatorBank:
-    """Luenberger, Kalman and direct estimators exactly as the console runs them (the offline
+    """Every registered estimator exactly as the console runs them (the offline
     ``countersteer estimate`` uses this too, so its columns equal the live ones).
     ``coulomb_nm``: identified ``(f₊, f₋)`` (default ``β_s`` both); ``delay_s``: the
     identified command→measurement delay (PARAMS.json), designed into both observers.
@@ -86,22 +102,22 @@ def build_estimators(
         coulomb_pos_nm=pos,
         coulomb_neg_nm=neg,
     )
-    luenberger = ob.design_luenberger(plant, dt, spec=spec, poles=poles, friction=friction)
-    luenberger = ob.with_delay(luenberger, delay_s)
     angle_std, current_std = ob.measurement_noise_std(
         sensors.encoder_counts_per_rev, sensors.current_noise_std_a, sensors.current_resolution_a
     )
-    kalman = ob.design_kalman(
-        plant,
-        dt,
+    context = EstimatorContext(
+        plant=plant,
+        dt=dt,
+        spec=spec,
+        poles=poles,
+        friction=friction,
         angle_noise_std_rad=angle_std,
         current_noise_std_a=current_std,
         torque_random_walk_nm_per_sqrt_s=torque_random_walk_nm_per_sqrt_s,
-        friction=friction,
+        direct_cutoff_hz=direct_cutoff_hz,
+        delay_s=delay_s,
     )
-    kalman = ob.with_delay(kalman, delay_s)
-    direct = dr.design_direct(plant, dt, cutoff_hz=direct_cutoff_hz, friction=friction)
-    return EstimatorBank(luenberger=luenberger, kalman=kalman, direct=direct)
+    return EstimatorBank({e.name: e.value.design(context) for e in ESTIMATORS})
 
 
 def build_design(
@@ -110,14 +126,16 @@ def build_design(
     dt: float,
     gains: pid.PidGains,
     observer: ObserverConfig,
-    bike: sharp.DiscreteSharp,
+    bike: vh.DiscreteVehicle,
     sensors: HandlebarConfig,
     torque_random_walk_nm_per_sqrt_s: float,
     direct_cutoff_hz: float,
 ) -> ControlDesign:
     """Design every block for ``plant`` at ``dt``. Raises ValueError on an impossible spec."""
-    if observer.kind not in ("luenberger", "kalman"):
-        raise ValueError(f"unknown observer kind {observer.kind!r}")
+    if observer.kind not in OBSERVER_KINDS:
+        raise ValueError(
+            f"unknown observer kind {observer.kind!r}; known: {', '.join(OBSERVER_KINDS)}"
+        )
     estimators = build_estimators(
         plant=plant,
         dt=dt,
@@ -137,26 +155,56 @@ def build_design(
 
 
 def observer_poles(design: ControlDesign) -> list[complex]:
-    bank = design.estimators
-    obs = bank.luenberger if design.observer_kind == "luenberger" else bank.kalman
-    return [complex(p) for p in ob.error_poles(obs)]
+    kind = ESTIMATORS.get(design.observer_kind)
+    if kind.error_poles is None:
+        return []
+    return [complex(p) for p in kind.error_poles(design.estimators[design.observer_kind])]
 
 
 @dataclass(frozen=True)
 class EstimatorState:
-    luenberger: ob.ObserverState
-    kalman: ob.ObserverState
-    direct: dr.DirectState
+    """Each estimator's state, by name."""
+
+    states: Mapping[str, Any]
+
+    @property
+    def luenberger(self) -> ob.ObserverState:
+        return self.states["luenberger"]
+
+    @property
+    def kalman(self) -> ob.ObserverState:
+        return self.states["kalman"]
+
+    @property
+    def direct(self) -> Any:
+        return self.states["direct"]
 
 
 @dataclass(frozen=True)
 class Estimates:
-    luenberger: ob.TorqueEstimate
-    kalman: ob.TorqueEstimate
-    direct: ob.TorqueEstimate
+    """Each estimator's output on one sample, by name."""
+
+    by_name: Mapping[str, ob.TorqueEstimate]
+
+    @property
+    def luenberger(self) -> ob.TorqueEstimate:
+        return self.by_name["luenberger"]
+
+    @property
+    def kalman(self) -> ob.TorqueEstimate:
+        return self.by_name["kalman"]
+
+    @property
+    def direct(self) -> ob.TorqueEstimate:
+        return self.by_name["direct"]
 
     def _pick(self, kind: str) -> ob.TorqueEstimate:
-        return self.luenberger if kind == "luenberger" else self.kalman
+        try:
+            return self.by_name[kind]
+        except KeyError:  # never another estimator in its place
+            raise ValueError(
+                f"no estimate named {kind!r}; known: {', '.join(self.by_name)}"
+            ) from None
 
     def active(self, kind: str) -> float:
         return self._pick(kind).rider_torque_nm
@@ -182,7 +230,7 @@ class Estimates:
     def finite(self) -> bool:
         return all(
             math.isfinite(e.rider_torque_nm) and math.isfinite(e.velocity_rad_s)
-            for e in (self.luenberger, self.kalman, self.direct)
+            for e in self.by_name.values()
         )
 
 
@@ -191,9 +239,7 @@ def estimators_initial(
 ) -> EstimatorState:
     """At rest on the first measurement (``torque_nm`` carries an estimate over a redesign)."""
     return EstimatorState(
-        luenberger=ob.observer_initial_state(bank.luenberger, angle_rad, current_a, torque_nm),
-        kalman=ob.observer_initial_state(bank.kalman, angle_rad, current_a, torque_nm),
-        direct=dr.direct_initial_state(bank.direct, angle_rad, current_a),
+        {e.name: e.value.initial(bank[e.name], angle_rad, current_a, torque_nm) for e in ESTIMATORS}
     )
 
 
@@ -204,8 +250,11 @@ def estimators_step(
     angle_rad: float,
     current_a: float,
 ) -> tuple[EstimatorState, Estimates]:
-    """All three estimators on one sample; ``voltage_v`` is the one held over the last period."""
-    lu_s, lu = ob.observer_step(bank.luenberger, s.luenberger, voltage_v, angle_rad, current_a)
-    ka_s, ka = ob.observer_step(bank.kalman, s.kalman, voltage_v, angle_rad, current_a)
-    di_s, di = dr.direct_step(bank.direct, s.direct, angle_rad, current_a)
-    return EstimatorState(lu_s, ka_s, di_s), Estimates(lu, ka, di)
+    """Every estimator on one sample; ``voltage_v`` is the one held over the last period."""
+    states: dict[str, Any] = {}
+    estimates: dict[str, ob.TorqueEstimate] = {}
+    for e in ESTIMATORS:
+        states[e.name], estimates[e.name] = e.value.step(
+            bank[e.name], s.states[e.name], voltage_v, angle_rad, current_a
+        )
+    return EstimatorState(states), Estimates(estimates)

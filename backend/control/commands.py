@@ -48,7 +48,7 @@ class ResetBike(Command):
 @dataclass
 class SetSpeed(Command):
     speed_m_s: float
-    bike_model: Any  # core.sharp.DiscreteSharp, discretized by the caller
+    bike_model: Any  # a core.vehicle.DiscreteVehicle, discretized by the caller
 
 
 @dataclass

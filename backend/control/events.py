@@ -38,6 +38,7 @@ KINDS = (
     "gains",
     "observer",
     "speed",
+    "vehicle",
     "parameters",
     "rider",
     "identification_start",

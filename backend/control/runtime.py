@@ -156,7 +156,9 @@ class ControlRuntime:
         """The virtual bike (model, speed, state) while it runs (RUN), else None. Any thread:
         two reference reads of immutable values; the simulated balancing rider watches this."""
         hs, bike = self._haptic_state, self._design.bike
-        return None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x)
+        return (
+            None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x, bike.vehicle)
+        )
 
     def timing_figures(self) -> TimingFigures:
         return self.timing.figures()
@@ -490,8 +492,11 @@ class ControlRuntime:
         cap = self._capture
         if cap is not None:
             self.events.append(
-                "identification_end", f"identification {cap.run_id}: excitation done",
-                self.status.time_s, run_id=cap.run_id, outcome="done",
+                "identification_end",
+                f"identification {cap.run_id}: excitation done",
+                self.status.time_s,
+                run_id=cap.run_id,
+                outcome="done",
             )
         self._plan = None
         self._capture = None
@@ -506,8 +511,11 @@ class ControlRuntime:
             self._capture.aborted = why
             cap = self._capture
             self.events.append(
-                "identification_end", f"identification {cap.run_id} aborted: {why}",
-                self.status.time_s, run_id=cap.run_id, outcome="aborted",
+                "identification_end",
+                f"identification {cap.run_id} aborted: {why}",
+                self.status.time_s,
+                run_id=cap.run_id,
+                outcome="aborted",
             )
             self._plan = None
             self._capture = None
@@ -583,6 +591,13 @@ class ControlRuntime:
             self._reset_latch(t)
             return "reset"
         if isinstance(c, cmd.SetSpeed):
+            if c.bike_model.vehicle != self._design.bike.vehicle and mode in (
+                Mode.RUN,
+                Mode.IDENTIFY,
+            ):
+                raise cmd.CommandRefusedError(
+                    "disarm_first", "the vehicle changes only when disarmed; nothing changed"
+                )
             self._design = replace(self._design, bike=c.bike_model)
             return "speed set"  # the bike state keeps its meaning across speeds
         if isinstance(c, cmd.ApplyDesign):
@@ -615,7 +630,9 @@ class ControlRuntime:
             self._ident_index = 0
             self._mode = Mode.IDENTIFY
             self.events.append(
-                "identification_start", f"identification {c.plan.run_id} started", t,
+                "identification_start",
+                f"identification {c.plan.run_id} started",
+                t,
                 run_id=c.plan.run_id,
             )
             return "started"
@@ -654,7 +671,7 @@ class ControlRuntime:
             )
         if self._haptic_state is not None and m is not None:
             self._haptic_state = haptic.retune(
-                self._haptic_state, old.pid, new.pid, m.angle_rad, self.dt
+                self._haptic_state, old.pid, new.pid, m.angle_rad, self.dt, bike=old.bike
             )
         self._design = replace(new, bike=old.bike) if new.bike is None else new
 

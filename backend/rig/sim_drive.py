@@ -296,7 +296,9 @@ class SimDrive:
         view = self._bike_source()
         if view is None:
             return 0.0
-        rider = design_balancing_rider(view.params, view.speed_m_s, self.balance_weights)
+        rider = design_balancing_rider(
+            view.params, view.speed_m_s, self.balance_weights, view.vehicle
+        )
         return balance_torque(rider, view.state)
 
     def inject(self, injection: FaultInjection) -> None:
@@ -384,7 +386,12 @@ class SimDrive:
         dt = self.config.period_s
         try:
             self._state, sample = rig_step(
-                self.params, self._state, voltage, self._rider, dt, self._rng,
+                self.params,
+                self._state,
+                voltage,
+                self._rider,
+                dt,
+                self._rng,
                 offset_nm=self._balance_torque(),
             )
         except Exception as exc:  # a simulator failure is a drive fault, not a dead drive

@@ -3,6 +3,7 @@
 
 import { put } from "../api.js";
 import { buildFields, clearErrors, el, fill, readValues, showErrors } from "../forms.js";
+import { loadKinds, setChoices } from "../kinds.js";
 import { toast } from "../status.js";
 
 const RIDER_FIELDS = [
@@ -10,14 +11,14 @@ const RIDER_FIELDS = [
     name: "profile",
     label: "profile",
     kind: "select",
-    options: ["hands_off", "step", "sine", "ramp", "blocked"],
+    options: [], // from GET /api/kinds
   },
   {
     name: "balance",
     label: "balancing rider",
     kind: "select",
     options: ["on", "off"],
-    title: "a virtual rider who keeps the bike up (LQR steer torque on the Sharp model), the profile on top",
+    title: "a virtual rider who keeps the bike up (LQR steer torque on the bike model), the profile on top",
   },
   { name: "torque_nm", label: "torque", unit: "N m", placeholder: "0" },
   { name: "start_s", label: "start after", unit: "s", placeholder: "0" },
@@ -62,6 +63,44 @@ export class SpeedPanel {
   }
 }
 
+// Which virtual bike runs (PUT /api/vehicle, disarmed only): Sharp's motorcycle or the bicycle.
+export class VehiclePanel {
+  constructor(root) {
+    const form = el("form", { id: "vehicle-form", novalidate: true });
+    this.inputs = buildFields(form, "vehicle", [{ name: "vehicle", label: "vehicle", kind: "select", options: [] }]);
+    this.apply = el("button", { type: "submit", id: "vehicle-apply", text: "Set vehicle" });
+    form.append(this.apply);
+    root.append(form);
+    loadKinds().then((kinds) => {
+      if (kinds) setChoices(this.inputs.vehicle, kinds.vehicles);
+    });
+    form.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.submit();
+    });
+  }
+
+  // The select follows the status until the operator picks another vehicle.
+  update(status) {
+    const select = this.inputs.vehicle;
+    if (document.activeElement !== select && status.vehicle && [...select.options].some((o) => o.value === status.vehicle)) {
+      select.value = status.vehicle;
+    }
+  }
+
+  async submit() {
+    const body = readValues(this.inputs);
+    const res = await put("/api/vehicle", body);
+    if (res.ok) {
+      clearErrors("vehicle", this.inputs);
+      toast(`vehicle: ${res.data.vehicle} at ${res.data.speed_m_s} m/s`, "ok");
+      this.inputs.vehicle.blur();
+    } else {
+      showErrors("vehicle", this.inputs, res, ["vehicle"]);
+    }
+  }
+}
+
 export class RiderPanel {
   constructor(root) {
     this.note = el("p", { class: "note", id: "rider-note" });
@@ -71,7 +110,10 @@ export class RiderPanel {
     form.append(this.apply);
     root.append(this.note, form);
     this.form = form;
-    fill(this.inputs, { profile: "hands_off", balance: "on" });
+    fill(this.inputs, { balance: "on" });
+    loadKinds().then((kinds) => {
+      if (kinds) setChoices(this.inputs.profile, kinds.riders);
+    });
     form.addEventListener("submit", (ev) => {
       ev.preventDefault();
       this.submit();

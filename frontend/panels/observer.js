@@ -3,10 +3,11 @@
 
 import { get, put } from "../api.js";
 import { buildFields, clearErrors, el, fill, poleText, readValues, showErrors } from "../forms.js";
+import { loadKinds, setChoices } from "../kinds.js";
 import { toast } from "../status.js";
 
 const FIELDS = [
-  { name: "kind", label: "observer", kind: "select", options: ["luenberger", "kalman"] },
+  { name: "kind", label: "observer", kind: "select", options: [] }, // from GET /api/kinds
   { name: "settling_time_s", label: "settling time", unit: "s", title: "paper: 0.2 s" },
   { name: "overshoot", label: "overshoot", unit: "fraction", title: "paper: below 0.05" },
 ];
@@ -26,6 +27,8 @@ export class ObserverPanel {
   }
 
   async load() {
+    const kinds = await loadKinds();
+    if (kinds) setChoices(this.inputs.kind, kinds.observers);
     const res = await get("/api/observer");
     if (res.ok) this.show(res.data);
     return res;

@@ -5,6 +5,7 @@ from backend.api.routes import (
     control,
     events,
     identification,
+    kinds,
     operator,
     parameters,
     recordings,
@@ -24,6 +25,7 @@ ROUTERS = (
     parameters.router,
     recordings.router,
     events.router,
+    kinds.router,
 )
 
 __all__ = ["ROUTERS"]
