@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from typing import Any, TypeVar
 
 import httpx
 import pytest
+from ports import free_port
 
 from backend.control.operator import HeartbeatThread
 
@@ -37,12 +37,6 @@ WIDE_WATCHDOGS = {
     # (the deadman is tested tick by tick in test_operator_deadman.py)
     "COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S": "3",
 }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_for(predicate: Callable[[], T], timeout_s: float = 10.0, poll_s: float = 0.02) -> T:

@@ -224,3 +224,31 @@ def test_vehicle_switch_refused_while_armed_and_eigenvalues_follow_the_speed(bic
     run(c, 1)
     assert isinstance(c.runtime.design.bike, sharp.DiscreteSharp)
     assert c.vehicle_name == "sharp1971"
+
+
+def test_the_api_lists_the_kinds_and_switches_the_vehicle(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from backend.api import create_app
+    from core.rider import RIDERS
+
+    console = Console(load_settings(paths={"data_dir": tmp_path}), lockstep=True, with_viewer=False)
+    with TestClient(create_app(console), base_url="http://127.0.0.1") as c:
+        kinds = c.get("/api/kinds").json()
+        assert [k["name"] for k in kinds["vehicles"]["choices"]] == ["sharp1971", "whipple"]
+        assert [k["name"] for k in kinds["riders"]["choices"]] == list(RIDERS.names())
+        assert kinds["estimators"]["default"] == "luenberger"
+        assert c.get("/api/status").json()["vehicle"] == "sharp1971"
+        r = c.put("/api/vehicle", json={"vehicle": "whipple"})
+        assert r.status_code == 200, r.text
+        assert r.json() == {"vehicle": "whipple", "speed_m_s": 20.0}
+        assert c.get("/api/status").json()["vehicle"] == "whipple"
+        bad = c.put("/api/vehicle", json={"vehicle": "tandem"})
+        assert bad.status_code == 422 and c.get("/api/status").json()["vehicle"] == "whipple"
+        assert c.put("/api/speed", json={"speed_m_s": 45.0}).status_code == 422  # bicycle: ≤ 30
+        schemas = c.get("/openapi.json").json()["components"]["schemas"]
+        assert schemas["VehicleBody"]["properties"]["vehicle"]["enum"] == ["sharp1971", "whipple"]
+        assert schemas["RiderBody"]["properties"]["profile"]["enum"] == list(RIDERS.names())
+        kind = schemas["ObserverUpdate"]["properties"]["kind"]["anyOf"][0]
+        assert kind["enum"] == ["luenberger", "kalman"]
+    console.stop()

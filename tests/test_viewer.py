@@ -12,6 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import viser
+from ports import free_port
 from websockets.sync.client import connect
 
 from backend.control.telemetry import TELEMETRY_FIELDS, TelemetrySample
@@ -217,12 +218,6 @@ def make_sample(seq: int, **kw: object) -> TelemetrySample:
     )  # fmt: skip
     values.update(kw)
     return TelemetrySample(**values)  # type: ignore[arg-type]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Source:
