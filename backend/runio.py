@@ -206,7 +206,7 @@ def _check_time(path: Path, time_s: np.ndarray, lines: list[int], rate_hz: float
         k = int(bad[0]) + 1
         raise InputError(
             path,
-            f"time_s must increase: {time_s[k]!r} follows {time_s[k - 1]!r}",
+            f"time_s must increase: {float(time_s[k])!r} follows {float(time_s[k - 1])!r}",
             lines[k],
         )
     mean_period = (time_s[-1] - time_s[0]) / (len(time_s) - 1)
@@ -477,15 +477,19 @@ def _estimate_from_json(
     if missing:
         raise InputError(path, f"missing key {missing[0]!r} in {where}")
 
-    def number(key: str, *, positive: bool, nullable: bool) -> float | None:
+    def optional(key: str, *, positive: bool) -> float | None:
+        return None if obj.get(key) is None else number(key, positive=positive)
+
+    def number(key: str, *, positive: bool) -> float:
         value = obj.get(key)
-        if value is None and nullable:
-            return None
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, int | float)
-            or not (math.isfinite(value) and (value > 0.0 if positive else value >= 0.0))
-        ):
+        ok = (
+            isinstance(value, int | float)
+            and not isinstance(value, bool)
+            and math.isfinite(value)
+            and (value > 0.0 if positive else value >= 0.0)
+        )
+        nullable = key not in VALUE_KEYS
+        if not ok:
             kind = "a positive" if positive else "a non-negative"
             extra = " or null" if nullable else ""
             raise InputError(
@@ -493,12 +497,7 @@ def _estimate_from_json(
                 f"{where}: {key} must be {kind} finite number{extra}, got {_plain(value)}",
                 _json_line(text, key),
             )
-        return float(value)
-
-    def required_number(key: str, *, positive: bool) -> float:
-        value = number(key, positive=positive, nullable=False)
-        assert value is not None  # number() refuses null when not nullable
-        return value
+        return float(value)  # type: ignore[arg-type]
 
     well = obj.get("well_determined", {})
     if (
@@ -525,7 +524,7 @@ def _estimate_from_json(
             f"{where}: {REASONS_KEY} must map parameter keys to text",
             _json_line(text, REASONS_KEY),
         )
-    delay = number("delay_s", positive=False, nullable=True)
+    delay = optional("delay_s", positive=False)
     if delay is not None and delay > 0.1:
         raise InputError(
             path,
@@ -533,20 +532,20 @@ def _estimate_from_json(
             _json_line(text, "delay_s"),
         )
     return ParamsEstimate(
-        inertia_kg_m2=required_number("inertia_kg_m2", positive=True),
-        viscous_nm_s_per_rad=required_number("viscous_nm_s_per_rad", positive=False),
-        coulomb_nm=required_number("coulomb_nm", positive=False),
-        inertia_std_kg_m2=number("inertia_std_kg_m2", positive=False, nullable=True),
-        viscous_std_nm_s_per_rad=number("viscous_std_nm_s_per_rad", positive=False, nullable=True),
-        coulomb_std_nm=number("coulomb_std_nm", positive=False, nullable=True),
+        inertia_kg_m2=number("inertia_kg_m2", positive=True),
+        viscous_nm_s_per_rad=number("viscous_nm_s_per_rad", positive=False),
+        coulomb_nm=number("coulomb_nm", positive=False),
+        inertia_std_kg_m2=optional("inertia_std_kg_m2", positive=False),
+        viscous_std_nm_s_per_rad=optional("viscous_std_nm_s_per_rad", positive=False),
+        coulomb_std_nm=optional("coulomb_std_nm", positive=False),
         well_determined={key: bool(well.get(key, False)) for key in FLAG_KEYS},
         fit=dict(fit),
-        coulomb_pos_nm=number("coulomb_pos_nm", positive=False, nullable=True),
-        coulomb_neg_nm=number("coulomb_neg_nm", positive=False, nullable=True),
+        coulomb_pos_nm=optional("coulomb_pos_nm", positive=False),
+        coulomb_neg_nm=optional("coulomb_neg_nm", positive=False),
         delay_s=delay if delay is not None else 0.0,
-        coulomb_pos_std_nm=number("coulomb_pos_std_nm", positive=False, nullable=True),
-        coulomb_neg_std_nm=number("coulomb_neg_std_nm", positive=False, nullable=True),
-        delay_std_s=number("delay_std_s", positive=False, nullable=True),
+        coulomb_pos_std_nm=optional("coulomb_pos_std_nm", positive=False),
+        coulomb_neg_std_nm=optional("coulomb_neg_std_nm", positive=False),
+        delay_std_s=optional("delay_std_s", positive=False),
         not_well_determined_because=dict(reasons),
     )
 

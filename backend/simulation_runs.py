@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:  # imported lazily at run time: the CLI starts fast
+if TYPE_CHECKING:
     from core.rider import RiderProfile
     from core.rig_sim import RigSimParams
 
