@@ -25,7 +25,7 @@ from typing import Any
 
 from backend.inputerror import InputError, line_of_key, read_toml
 from backend.paths import config_dir
-from core.handlebar import HandlebarParams
+from core.handlebar import HandlebarParams, MotorConstants
 from core.rider import BalanceWeights
 from core.rig_sim import ANGLE_SENSORS, RigImperfections
 
@@ -53,20 +53,22 @@ class RigConstants:
     gear_ratio: float
     rate_hz: float | None = None
 
-    def plant(
-        self, *, inertia_kg_m2: float, viscous_nm_s_per_rad: float, coulomb_nm: float
-    ) -> HandlebarParams:
-        """The handlebar model from identified ``J_eq, β'_eq, β_s`` (eq. 8) and these constants."""
-        return HandlebarParams.from_identified(
-            J_eq=inertia_kg_m2,
-            beta_eq_prime=viscous_nm_s_per_rad,
-            beta_s=coulomb_nm,
+    @property
+    def motor(self) -> MotorConstants:
+        """The same constants as the core record (RIG.toml keeps its file names)."""
+        return MotorConstants(
             R=self.resistance_ohm,
             L=self.inductance_h,
             k_t=self.torque_constant_nm_per_a,
             k_e=self.back_emf_v_s_per_rad,
             N_1=self.gear_ratio,
         )
+
+    def plant(
+        self, *, inertia_kg_m2: float, viscous_nm_s_per_rad: float, coulomb_nm: float
+    ) -> HandlebarParams:
+        """The handlebar model from identified ``J_eq, β'_eq, β_s`` (eq. 8) and these constants."""
+        return self.motor.plant([inertia_kg_m2, viscous_nm_s_per_rad, coulomb_nm])
 
 
 def _positive(path: Path, text: str, section: str, key: str, value: object) -> float:

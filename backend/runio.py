@@ -614,13 +614,7 @@ def read_params_json(path: str | Path) -> ParamsFile:
 
 def motor_constants(rig: RigConstants) -> MotorConstants:
     """The identification's view of a RIG.toml."""
-    return MotorConstants(
-        R=rig.resistance_ohm,
-        L=rig.inductance_h,
-        k_t=rig.torque_constant_nm_per_a,
-        k_e=rig.back_emf_v_s_per_rad,
-        N_1=rig.gear_ratio,
-    )
+    return rig.motor
 
 
 def _json_value(value: Any) -> Any:

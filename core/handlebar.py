@@ -11,12 +11,75 @@ Sharp model (core.sharp).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
 from core.discretize import zoh
+
+
+def _back_emf_damping(*, R: float, k_t: float, k_e: float, N_1: float) -> float:
+    return N_1**2 * k_t * k_e / R  # eq. (7), seen at the handlebar
+
+
+@dataclass(frozen=True)
+class MotorConstants:
+    """The motor and belt constants ``R, L, k_t, k_e, N_1`` (SI): the one record of them.
+
+    A RIG.toml holds them (``backend.rigfile.RigConstants.motor``), the plant carries them
+    (``HandlebarParams.motor``), the identification assumes them known; the derived figures of
+    eq. (7) are written here only.
+    """
+
+    R: float  # armature resistance [Ω]
+    L: float  # armature inductance [H]
+    k_t: float  # torque constant, motor side [N m/A]
+    k_e: float  # back-EMF constant, motor side [V s/rad]
+    N_1: float  # pulley-belt ratio θ_m = N_1 θ_h (eq. 6)
+
+    def __post_init__(self) -> None:
+        for name in ("R", "L", "k_t", "k_e", "N_1"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(
+                    f"MotorConstants.{name} must be positive and finite, got {value!r}"
+                )
+
+    @property
+    def torque_per_volt(self) -> float:
+        """Static torque per volt, inductance neglected: ``N_1 k_t / R`` [N m/V] (eq. 7)."""
+        return self.N_1 * self.k_t / self.R
+
+    @property
+    def back_emf_damping(self) -> float:
+        """``N_1² k_t k_e / R`` [N m s/rad], the part of ``β'_eq`` due to the motor (eq. 7)."""
+        return _back_emf_damping(R=self.R, k_t=self.k_t, k_e=self.k_e, N_1=self.N_1)
+
+    @property
+    def electrical_time_constant_s(self) -> float:
+        """``L / R`` [s]: about 1 ms, shorter than the 10 ms sample, hence exact ZOH."""
+        return self.L / self.R
+
+    @classmethod
+    def of(cls, plant: HandlebarParams) -> MotorConstants:
+        """The motor constants of a plant."""
+        return plant.motor
+
+    def plant(self, p: Sequence[float] | np.ndarray) -> HandlebarParams:
+        """The plant with ``p = [J_eq, β'_eq, β_s]`` (raises if ``β'_eq`` < back-EMF damping)."""
+        return HandlebarParams.from_identified(
+            J_eq=float(p[0]),
+            beta_eq_prime=float(p[1]),
+            beta_s=float(p[2]),
+            R=self.R,
+            L=self.L,
+            k_t=self.k_t,
+            k_e=self.k_e,
+            N_1=self.N_1,
+        )
 
 
 @dataclass(frozen=True)
@@ -67,10 +130,15 @@ class HandlebarParams:
                     f"HandlebarParams.{name} must be non-negative and finite, got {value!r}"
                 )
 
+    @cached_property
+    def motor(self) -> MotorConstants:
+        """The motor and belt constants of this plant (the derived figures live there)."""
+        return MotorConstants(R=self.R, L=self.L, k_t=self.k_t, k_e=self.k_e, N_1=self.N_1)
+
     @property
     def back_emf_damping(self) -> float:
         """Electrical damping ``N_1² k_t k_e / R`` [N m s/rad] seen at the handlebar (eq. 7)."""
-        return self.N_1**2 * self.k_t * self.k_e / self.R
+        return self.motor.back_emf_damping
 
     @property
     def beta_eq_prime(self) -> float:
@@ -80,12 +148,12 @@ class HandlebarParams:
     @property
     def torque_per_volt(self) -> float:
         """Static torque per volt, inductance neglected: ``N_1 k_t / R`` (eq. 7)."""
-        return self.N_1 * self.k_t / self.R
+        return self.motor.torque_per_volt
 
     @property
     def electrical_time_constant_s(self) -> float:
         """``L / R`` [s]: about 1 ms, shorter than the 10 ms sample, hence exact ZOH."""
-        return self.L / self.R
+        return self.motor.electrical_time_constant_s
 
     @classmethod
     def from_identified(
@@ -106,7 +174,7 @@ class HandlebarParams:
         would leave a negative mechanical damping: the motor constants and the identified value
         disagree.
         """
-        back_emf = N_1**2 * k_t * k_e / R
+        back_emf = _back_emf_damping(R=R, k_t=k_t, k_e=k_e, N_1=N_1)
         beta_eq = beta_eq_prime - back_emf
         if beta_eq < 0.0:
             raise ValueError(

@@ -66,7 +66,7 @@ from scipy import optimize, signal
 
 from core.derivatives import design_svf, filter_signal, triangle_hold
 from core.discretize import zoh
-from core.handlebar import HandlebarParams, nominal_model
+from core.handlebar import HandlebarParams, MotorConstants, nominal_model
 
 PARAMETER_NAMES = ("J_eq", "beta_eq_prime", "beta_s")
 PARAMETER_UNITS = ("kg m²", "N m s/rad", "N m")
@@ -94,58 +94,6 @@ MODEL_ADEQUACY_LIMIT = 3.0
 
 
 # ----------------------------------------------------------------------------- inputs
-
-
-@dataclass(frozen=True)
-class MotorConstants:
-    """Motor and belt constants assumed known (RIG.toml): ``R, L, k_t, k_e, N_1`` (SI)."""
-
-    R: float
-    L: float
-    k_t: float
-    k_e: float
-    N_1: float
-
-    def __post_init__(self) -> None:
-        for name in ("R", "L", "k_t", "k_e", "N_1"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(
-                    f"MotorConstants.{name} must be positive and finite, got {value!r}"
-                )
-
-    @property
-    def torque_per_volt(self) -> float:
-        """``N_1 k_t / R`` [N m/V] (eq. 7)."""
-        return self.N_1 * self.k_t / self.R
-
-    @property
-    def back_emf_damping(self) -> float:
-        """``N_1² k_t k_e / R`` [N m s/rad], the part of ``β'_eq`` due to the motor (eq. 7)."""
-        return self.N_1**2 * self.k_t * self.k_e / self.R
-
-    @property
-    def electrical_time_constant_s(self) -> float:
-        """``L / R`` [s]."""
-        return self.L / self.R
-
-    @classmethod
-    def of(cls, plant: HandlebarParams) -> MotorConstants:
-        """The motor constants of a plant."""
-        return cls(R=plant.R, L=plant.L, k_t=plant.k_t, k_e=plant.k_e, N_1=plant.N_1)
-
-    def plant(self, p: ParamVector) -> HandlebarParams:
-        """The plant with ``p = [J_eq, β'_eq, β_s]`` (raises if ``β'_eq`` < back-EMF damping)."""
-        return HandlebarParams.from_identified(
-            J_eq=float(p[0]),
-            beta_eq_prime=float(p[1]),
-            beta_s=float(p[2]),
-            R=self.R,
-            L=self.L,
-            k_t=self.k_t,
-            k_e=self.k_e,
-            N_1=self.N_1,
-        )
 
 
 ParamVector = Sequence[float] | np.ndarray  # p = [J_eq, β'_eq, β_s, ...]

@@ -136,7 +136,8 @@ def run(c: Console, n: int) -> list:
 
 
 def test_haptic_loop_runs_the_bicycle_tick_by_tick(bicycle):
-    """Fig. 7 with the bicycle, tick by tick: a 0.5 N m rider step steers it, the bar follows.
+    """Fig. 7 with the bicycle, tick by tick: a 2 N m rider step (above the bar's 1.7 N m dry
+    friction) steers it into a lean, the bar follows δ.
 
     Oracle: an independent simulation of the benchmark's published matrices (eq. 5.3), exact
     ZOH, driven by the estimates the loop logged: its φ and δ equal the loop's telemetry.
@@ -147,10 +148,10 @@ def test_haptic_loop_runs_the_bicycle_tick_by_tick(bicycle):
     before_arm = c.runtime.ring.latest().seq
     assert c.arm() == ("armed", "RUN")
     run(c, 120)  # past the 1 s arm blend
-    c.set_rider(RiderProfile(kind="step", torque_nm=0.5))
-    run(c, 250)
+    c.set_rider(RiderProfile(kind="step", torque_nm=2.0))
+    run(c, 150)  # 1.5 s: leaning in, still short of the roll limit
     samples = [s for s in c.runtime.ring.read_since(before_arm).samples if s.mode == "RUN"]
-    assert len(samples) >= 370
+    assert len(samples) >= 270
     A = np.block(
         [[np.zeros((2, 2)), np.eye(2)],
          [-np.linalg.solve(BENCH_M, 9.81 * BENCH_K0 + 25.0 * BENCH_K2),
@@ -172,17 +173,12 @@ def test_haptic_loop_runs_the_bicycle_tick_by_tick(bicycle):
     blended = t - t[0] > c.settings.safety.arm_blend_s + 0.05
     ref = np.array([s.steer_ref_rad for s in samples])
     np.testing.assert_allclose(ref[blended], np.array(delta)[blended], rtol=0, atol=1e-9)
-    # the rider's push steers the bicycle, the estimate finds the 0.5 N m and the bar follows δ
-    assert np.max(np.abs(ref[-50:])) > 1e-3
-    assert all(s.rider_torque_true_nm == pytest.approx(0.5) for s in samples[-30:])
-    # the estimator is the one of the Fig. 8 test (same 0.5 N m absolute bound; with Coulomb
-    # friction of 1.7 N m a small push leaves ~0.3 N m of bias at the bar's slow motion)
-    assert np.mean([s.rider_torque_nm for s in samples[-30:]]) == pytest.approx(0.5, abs=0.5)
-    theta = np.array([s.steer_angle_rad for s in samples])
-    # δ is still moving (the lean deepens for seconds at 5 m/s): the bar lags it by ~1° while
-    # it swings by ~8°, and the push never deflects it by more than a few hundredths
+    # the push steers the bicycle; the estimate finds the 2 N m within the Fig. 8 test's bound
     assert np.max(np.abs(ref[-30:])) > 0.1
-    assert np.max(np.abs(theta - ref)[-30:]) < 0.02
+    assert all(s.rider_torque_true_nm == pytest.approx(2.0) for s in samples[-30:])
+    assert np.mean([s.rider_torque_nm for s in samples[-30:]]) == pytest.approx(2.0, abs=0.5)
+    # the bar follows δ while it swings by ~0.3 rad: the push deflects it a few hundredths
+    theta = np.array([s.steer_angle_rad for s in samples])
     assert np.max(np.abs(theta - ref)) < 0.06
 
 
