@@ -156,10 +156,14 @@ class Console:
         then the loop."""
         sys.setswitchinterval(self.settings.loop.switch_interval_s)
         if self._with_viewer:
-            from backend.viewer import BikeViewer
+            from backend.viewer import BikeGeometry, BikeViewer
 
+            # the configured vehicle's shape (a vehicle switched later keeps the first drawing)
             self.viewer = BikeViewer(
-                latest=self.runtime.ring.latest, sharp_params=self.sharp_params
+                latest=self.runtime.ring.latest,
+                geometry=BikeGeometry.of_vehicle(
+                    self.vehicle_name, self.vehicle_params(self.vehicle_name)
+                ),
             )
             self.viser_port = self.viewer.start(
                 viser_host or self.settings.server.host,

@@ -248,3 +248,14 @@ def test_the_api_lists_the_kinds_and_switches_the_vehicle(tmp_path):
         kind = schemas["ObserverUpdate"]["properties"]["kind"]["anyOf"][0]
         assert kind["enum"] == ["luenberger", "kalman"]
     console.stop()
+
+
+def test_the_viewer_draws_the_bicycle_from_its_parameters():
+    from backend.viewer import BikeGeometry
+
+    g = BikeGeometry.of_vehicle("whipple", BENCH)
+    assert g.wheelbase_m == pytest.approx(BENCH.w)  # rear contact to front contact
+    assert g.caster_rad == BENCH.lam and g.front_wheel_radius_m == BENCH.r_F
+    assert g.steer_axis_ground_x_m - g.front_contact_x_m == pytest.approx(BENCH.c)  # trail
+    sharp_g = BikeGeometry.of_vehicle("sharp1971", load_sharp_params())
+    assert sharp_g == BikeGeometry.from_sharp(load_sharp_params())

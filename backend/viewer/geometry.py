@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from viser import transforms as tf
 
 from core.sharp import SharpParams
+from core.whipple import WhippleParams
 
 DOWN_TO_UP = -1.0  # sign of an angle about Sharp's downward z (or steer) axis, seen about up
 
@@ -86,6 +88,27 @@ class BikeGeometry:
             rear_wheel_radius_m=float(params.R_r),
             h_m=float(params.h),
         )
+
+    @classmethod
+    def from_whipple(cls, p: WhippleParams) -> BikeGeometry:
+        """From the benchmark bicycle (Meijaard et al. 2007, Table 1): A under the rear body's
+        mass centre, the steering axis meeting the ground ``w + c`` ahead of the rear contact."""
+        return cls(
+            a_m=float((p.w + p.c - p.x_B) * math.cos(p.lam)),
+            b_m=float(p.x_B),
+            trail_m=float(p.c * math.cos(p.lam)),
+            caster_rad=float(p.lam),
+            front_wheel_radius_m=float(p.r_F),
+            rear_wheel_radius_m=float(p.r_R),
+            h_m=float(-p.z_B),
+        )
+
+    @classmethod
+    def of_vehicle(cls, vehicle: str, params: Any) -> BikeGeometry:
+        """The geometry of a registered vehicle (core.vehicle.VEHICLES) from its parameters."""
+        if vehicle == "whipple":
+            return cls.from_whipple(params)
+        return cls.from_sharp(params)
 
     @property
     def steer_axis_ground_x_m(self) -> float:
