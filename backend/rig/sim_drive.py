@@ -296,7 +296,9 @@ class SimDrive:
         view = self._bike_source()
         if view is None:
             return 0.0
-        rider = design_balancing_rider(view.params, view.speed_m_s, self.balance_weights)
+        rider = design_balancing_rider(
+            view.params, view.speed_m_s, self.balance_weights, view.vehicle
+        )
         return balance_torque(rider, view.state)
 
     def inject(self, injection: FaultInjection) -> None:
