@@ -965,8 +965,13 @@ def simulate_model(
     coulomb_pos_nm: float | None = None,
     coulomb_neg_nm: float | None = None,
     delay_s: float = 0.0,
+    held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> ModelRun:
     """Simulate eq. (6) with stick-slip dry friction, voltage held per sample, rider hands off.
+
+    ``held = (mask, angle, current)``: at the masked samples the bar is held by something the
+    model does not have (an end stop): the state is set to the measured angle and current, at
+    rest, and the simulation goes on from there.
 
     Parameters
     ----------
@@ -1029,6 +1034,8 @@ def simulate_model(
     # fast path: the whole piece without an event (most pieces), inline; else _advance
     fast = [(tables, which, tables[0][0], tables[1][0]) for tables, which in pieces]
     for k in range(n):
+        if held is not None and held[0][k]:
+            th, w, i = float(held[1][k]), 0.0, float(held[2][k])
         out_theta[k], out_omega[k], out_i[k] = th, w, i
         out_stuck[k] = w == 0.0 and -f_neg <= nkt * i <= f_pos
         for tables, which, row, e in fast:
@@ -1121,6 +1128,7 @@ def output_error_fit(
     *,
     fit_delay: bool = True,
     fit_asymmetry: bool = True,
+    held_mask: np.ndarray | None = None,
 ) -> MethodResult:
     """Fit ``[J_eq, β'_eq, f₊, f₋, d]`` so that :func:`simulate_model` driven by the recorded
     voltage reproduces the measured angle: ``min Σ (θ_meas,k − θ_sim,k(p))²``
@@ -1156,6 +1164,7 @@ def output_error_fit(
         scale[-1] = dt  # the delay's natural unit
     lower, upper = np.array(lower_list), np.array(upper_list)
     x0_state = _initial_state(theta, current, dt)
+    held = None if held_mask is None or not held_mask.any() else (held_mask, theta, current)
 
     def unpack(q: np.ndarray) -> tuple[float, float, float, float, float]:
         J, b, fp = q[0], q[1], q[2]
@@ -1169,7 +1178,7 @@ def output_error_fit(
         if plant is None:
             return np.full(theta.size, 1e3)
         sim = simulate_model(
-            plant, u, dt, *x0_state, coulomb_pos_nm=fp, coulomb_neg_nm=fn, delay_s=d
+            plant, u, dt, *x0_state, coulomb_pos_nm=fp, coulomb_neg_nm=fn, delay_s=d, held=held
         )
         return sim.angle_rad - theta
 
@@ -1340,6 +1349,7 @@ def synthetic_run(
     encoder_phase: float = 0.0,
     white_noise_rad: float = 0.0,
     seed: int = 0,
+    held_mask: np.ndarray | None = None,
 ) -> SyntheticRun:
     """``run``'s voltage fed to the model ``p``; angle quantized like ``run``'s.
 
@@ -1356,6 +1366,7 @@ def synthetic_run(
         coulomb_pos_nm=float(p[2]) + asymmetry_nm,
         coulomb_neg_nm=max(float(p[2]) - asymmetry_nm, 0.0),
         delay_s=delay_s,
+        held=None if held_mask is None or not held_mask.any() else (held_mask, theta, current),
     )
     q = angle_quantum(theta)
     # Only a coarse quantum is an encoder's; sub-nanoradian steps are float noise of clean data.
@@ -1387,6 +1398,7 @@ def self_check(
     motor: MotorConstants,
     refit: Callable[[SampledRun], MethodResult],
     white_noise_rad: float = 0.0,
+    held_mask: np.ndarray | None = None,
 ) -> MethodResult:
     """Measure the method's own bias and spread at its estimate (a parametric bootstrap).
 
@@ -1411,6 +1423,7 @@ def self_check(
                 encoder_phase=phase,
                 white_noise_rad=white_noise_rad,
                 seed=seed,
+                held_mask=held_mask,
             )
         except ValueError:  # the estimate is not a valid plant (β'_eq below back-EMF damping)
             return result
@@ -1590,6 +1603,46 @@ class IdentificationReport:
         return self.results[self.default_method]
 
 
+def detect_end_stops(data: SampledRun, motor: MotorConstants, friction_nm: float) -> np.ndarray:
+    """Samples where the bar is held at an end stop (a steering lock) the model does not have.
+
+    Evidence: at the run's extreme angle (within two quanta), not moving over ±1 sample, the
+    motor pushing outward harder than ``1.05 × friction_nm + 0.05`` N m (the largest dry
+    friction, ``f₊`` or ``f₋``: friction alone could not hold it there), on at least three
+    samples. Each such episode is extended over the neighbouring samples still at the
+    extreme with the motor pushing outward at all, and the samples arriving and leaving.
+    """
+    _, theta, _ = _arrays(data)
+    current = np.asarray(data.current_a, dtype=float)
+    q = angle_quantum(theta)
+    tol = max(2.0 * q, 1e-6)
+    n = theta.size
+    still = np.zeros(n, dtype=bool)
+    still[1:-1] = np.abs(theta[2:] - theta[:-2]) <= tol
+    torque = motor.N_1 * motor.k_t * current
+    high = theta >= theta.max() - tol
+    low = theta <= theta.min() + tol
+    outward = (high & (torque > 0.0)) | (low & (torque < 0.0))
+    limit = 1.05 * max(friction_nm, 0.0) + 0.05
+    evidence = still & ((high & (torque > limit)) | (low & (torque < -limit)))
+    if evidence.sum() < 3:
+        return np.zeros(n, dtype=bool)
+    candidate = (still & outward) | evidence
+    held = evidence.copy()
+    for _ in range(n):  # grow each episode through its contiguous candidates
+        grown = held.copy()
+        grown[1:] |= held[:-1] & candidate[1:]
+        grown[:-1] |= held[1:] & candidate[:-1]
+        if np.array_equal(grown, held):
+            break
+        held = grown
+    extreme = high | low
+    near = held.copy()
+    near[1:] |= held[:-1]
+    near[:-1] |= held[1:]
+    return held | (near & extreme)
+
+
 def noise_floor_rad(theta: np.ndarray, residual: np.ndarray) -> float:
     """What an adequate model's angle residual should be, for any angle sensor [rad].
 
@@ -1605,7 +1658,11 @@ def noise_floor_rad(theta: np.ndarray, residual: np.ndarray) -> float:
 
 
 def _delay_start(
-    data: SampledRun, rig: MotorConstants, options: IdentificationOptions, exclude: np.ndarray
+    data: SampledRun,
+    rig: MotorConstants,
+    options: IdentificationOptions,
+    exclude: np.ndarray,
+    held_mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """``([J, β', β_s, Δ_s], d)`` to start the output-error fit from: for each delay of
     :data:`DELAY_GRID_S` the delay-aware least squares, then the one whose simulated angle is
@@ -1635,6 +1692,7 @@ def _delay_start(
             coulomb_pos_nm=max(fit.coulomb_pos_nm, 0.0),
             coulomb_neg_nm=max(fit.coulomb_neg_nm, 0.0),
             delay_s=d,
+            held=None if held_mask is None or not held_mask.any() else (held_mask, theta, current),
         )
         cost = float(np.mean((sim.angle_rad - theta) ** 2))
         if best is None or cost < best[0]:
@@ -1687,6 +1745,11 @@ def identify_all(
     else:
         saturation = no_saturation
 
+    # An end stop holds the bar where the model would move it: find it (the regression needs
+    # nothing, stuck samples are masked out of it; the simulation restarts from the data)
+    first_lsq = lsq_fit(build_regressor(data, rig, options.regressor))
+    held_mask = detect_end_stops(data, rig, float(first_lsq.p[2]) + abs(first_lsq.asymmetry_nm))
+
     def fit_output_error(run: SampledRun, start: np.ndarray, delay0: float) -> MethodResult:
         return output_error_fit(
             run,
@@ -1695,6 +1758,7 @@ def identify_all(
             options.output_error,
             fit_delay=options.fit_delay,
             fit_asymmetry=options.fit_asymmetry,
+            held_mask=held_mask,
         )
 
     def first_fit(sat: SaturationReport) -> tuple[SampledRun, MethodResult, float, float]:
@@ -1703,9 +1767,9 @@ def identify_all(
             run = SyntheticRun(
                 np.asarray(data.time_s, dtype=float), sat.voltage_v, theta_all, current_all, 1 / dt
             )
-        start, delay0 = _delay_start(run, rig, options, sat.mask)
+        start, delay0 = _delay_start(run, rig, options, sat.mask, held_mask)
         oe = fit_output_error(run, start, delay0)
-        floor = noise_floor_rad(theta_all, _oe_residual(run, rig, oe, options))
+        floor = noise_floor_rad(theta_all, _oe_residual(run, rig, oe, options, held_mask))
         return run, oe, floor, float(oe.fit["residual_rms_rad"] / floor)
 
     data, output_error, floor, adequacy = first_fit(saturation)
@@ -1761,7 +1825,8 @@ def identify_all(
             continue
         result = output_error if method == "output-error" else refits[method](data)
         if options.self_check:
-            result = self_check(result, data, rig, refits[method], white_noise)
+            result = self_check(result, data, rig, refits[method], white_noise, held_mask)
+        result = replace(result, fit={**result.fit, "end_stop_samples": int(held_mask.sum())})
         results[method] = assess(result, adequacy, floor, saturation)
     ordered = {m: results[m] for m in METHODS if m in results}
     default = DEFAULT_METHOD if DEFAULT_METHOD in ordered else next(iter(ordered))
@@ -1783,10 +1848,15 @@ def identify_all(
 
 
 def _oe_residual(
-    data: SampledRun, rig: MotorConstants, result: MethodResult, options: IdentificationOptions
+    data: SampledRun,
+    rig: MotorConstants,
+    result: MethodResult,
+    options: IdentificationOptions,
+    held_mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """The output-error residual of ``result`` on ``data`` (simulated − measured angle)."""
     u, theta, dt = _arrays(data)
+    current = np.asarray(data.current_a, dtype=float)
     motor = _oe_motor(rig, options.output_error.include_inductance)
     plant = _plant_or_none(motor, result.p)
     if plant is None:
@@ -1795,10 +1865,11 @@ def _oe_residual(
         plant,
         u,
         dt,
-        *_initial_state(theta, np.asarray(data.current_a, dtype=float), dt),
+        *_initial_state(theta, current, dt),
         coulomb_pos_nm=max(result.coulomb_pos_nm, 0.0),
         coulomb_neg_nm=max(result.coulomb_neg_nm, 0.0),
         delay_s=result.delay_s,
+        held=None if held_mask is None or not held_mask.any() else (held_mask, theta, current),
     )
     return sim.angle_rad - theta
 
