@@ -1129,6 +1129,7 @@ def output_error_fit(
     fit_delay: bool = True,
     fit_asymmetry: bool = True,
     held_mask: np.ndarray | None = None,
+    clip_level_v: float | None = None,
 ) -> MethodResult:
     """Fit ``[J_eq, β'_eq, f₊, f₋, d]`` so that :func:`simulate_model` driven by the recorded
     voltage reproduces the measured angle: ``min Σ (θ_meas,k − θ_sim,k(p))²``
@@ -1136,6 +1137,8 @@ def output_error_fit(
 
     No derivative of the data is taken. Standard errors: Newey-West sandwich on the Jacobian
     (the angle residual is strongly correlated). ``β_s = (f₊ + f₋)/2``, ``Δ_s = (f₊ − f₋)/2``.
+    ``clip_level_v``: the drive clips the recorded command at ``±V``; ``V`` (started there) is
+    fitted too and reported in ``fit["clip_level_v"]``.
     """
     u, theta, dt = _arrays(run)
     current = np.asarray(run.current_a, dtype=float)
@@ -1153,6 +1156,12 @@ def output_error_fit(
         start_list.append(fn0)
         lower_list.append(0.0)
         upper_list.append(np.inf)
+    fit_clip = clip_level_v is not None
+    if fit_clip:  # before the delay, which stays last
+        top = float(np.max(np.abs(u)))
+        start_list.append(min(max(float(clip_level_v), 0.05 * top), top))
+        lower_list.append(0.05 * top)
+        upper_list.append(top * 1.001)
     if fit_delay:
         # fitted as d + dt: a relative finite-difference step then never vanishes at d = 0
         start_list.append(d0 + dt)
@@ -1172,13 +1181,24 @@ def output_error_fit(
         d = q[-1] - dt if fit_delay else d0
         return J, b, fp, fn, d
 
+    clip_index = (3 + int(fit_asymmetry)) if fit_clip else -1
+
     def residual(x: np.ndarray) -> np.ndarray:
-        J, b, fp, fn, d = unpack(x * scale)
+        q_ = x * scale
+        J, b, fp, fn, d = unpack(q_)
         plant = _plant_or_none(sim_motor, np.array([J, b, 0.5 * (fp + fn)]))
         if plant is None:
             return np.full(theta.size, 1e3)
+        voltage = np.clip(u, -q_[clip_index], q_[clip_index]) if fit_clip else u
         sim = simulate_model(
-            plant, u, dt, *x0_state, coulomb_pos_nm=fp, coulomb_neg_nm=fn, delay_s=d, held=held
+            plant,
+            voltage,
+            dt,
+            *x0_state,
+            coulomb_pos_nm=fp,
+            coulomb_neg_nm=fn,
+            delay_s=d,
+            held=held,
         )
         return sim.angle_rad - theta
 
@@ -1225,6 +1245,8 @@ def output_error_fit(
         "hac_lag_samples": int(lag),
         "white_noise_rad": _white_noise_std(r),
     }
+    if fit_clip:
+        fit["clip_level_v"] = float(q[clip_index])
     for name, s_ in zip(PARAMETER_NAMES, naive, strict=False):
         fit[f"naive_std_{name}"] = float(s_)
     return MethodResult(
@@ -1502,6 +1524,7 @@ def detect_saturation(
     applied_voltage_v: np.ndarray | None = None,
     options: RegressorOptions = RegressorOptions(),
     delay_s: float = 0.0,
+    held_mask: np.ndarray | None = None,
 ) -> SaturationReport:
     """Find the samples where the drive clipped (or current-limited) the command.
 
@@ -1523,9 +1546,12 @@ def detect_saturation(
     none = SaturationReport("none", 0, math.nan, u, np.zeros(u.size, dtype=bool))
     current = np.asarray(data.current_a, dtype=float)
     x0 = _initial_state(theta, current, dt)
+    held = None if held_mask is None or not held_mask.any() else (held_mask, theta, current)
 
     def oe_rms(voltage: np.ndarray, exclude: np.ndarray | None) -> float:
         run = SyntheticRun(data.time_s, voltage, theta, current, 1.0 / dt)
+        if held_mask is not None and held_mask.any():
+            exclude = held_mask if exclude is None else (exclude | held_mask)
         try:
             reg_options = replace(options, exclude=exclude, delay_s=delay_s)
             fit = lsq_fit(build_regressor(run, motor, reg_options))
@@ -1540,6 +1566,7 @@ def detect_saturation(
             coulomb_pos_nm=max(fit.coulomb_pos_nm, 0.0),
             coulomb_neg_nm=max(fit.coulomb_neg_nm, 0.0),
             delay_s=delay_s,
+            held=held,
         )
         return float(np.sqrt(np.mean((sim.angle_rad - theta) ** 2)))
 
@@ -1550,7 +1577,8 @@ def detect_saturation(
         mask = magnitude > level * (1.0 + 1e-9)
         if level <= 0.0 or mask.sum() < max(3, u.size // 1000):
             return math.inf
-        return oe_rms(np.clip(u, -level, level), mask)
+        # the clipped command is the applied voltage if the level is right: no exclusion
+        return oe_rms(np.clip(u, -level, level), None)
 
     base = oe_rms(u, None)
     grid = [top * f for f in np.arange(0.95, 0.29, -0.05)]
@@ -1672,6 +1700,8 @@ def _delay_start(
     x0 = _initial_state(theta, current, dt)
     best: tuple[float, np.ndarray, float] | None = None
     grid = DELAY_GRID_S if options.fit_delay else (0.0,)
+    if held_mask is not None:
+        exclude = exclude | held_mask
     for d in grid:
         reg_options = replace(
             options.regressor,
@@ -1747,10 +1777,21 @@ def identify_all(
 
     # An end stop holds the bar where the model would move it: find it (the regression needs
     # nothing, stuck samples are masked out of it; the simulation restarts from the data)
-    first_lsq = lsq_fit(build_regressor(data, rig, options.regressor))
+    # friction from the samples away from the extreme angles (an end stop's impacts would
+    # spoil the regression)
+    tol = max(2.0 * angle_quantum(theta_all), 1e-6)
+    extremes = (theta_all >= theta_all.max() - tol) | (theta_all <= theta_all.min() + tol)
+    try:
+        first_lsq = lsq_fit(
+            build_regressor(data, rig, replace(options.regressor, exclude=extremes))
+        )
+    except ValueError:  # too little left: take the whole run
+        first_lsq = lsq_fit(build_regressor(data, rig, options.regressor))
     held_mask = detect_end_stops(data, rig, float(first_lsq.p[2]) + abs(first_lsq.asymmetry_nm))
 
-    def fit_output_error(run: SampledRun, start: np.ndarray, delay0: float) -> MethodResult:
+    def fit_output_error(
+        run: SampledRun, start: np.ndarray, delay0: float, clip: float | None = None
+    ) -> MethodResult:
         return output_error_fit(
             run,
             rig,
@@ -1759,29 +1800,44 @@ def identify_all(
             fit_delay=options.fit_delay,
             fit_asymmetry=options.fit_asymmetry,
             held_mask=held_mask,
+            clip_level_v=clip,
         )
 
-    def first_fit(sat: SaturationReport) -> tuple[SampledRun, MethodResult, float, float]:
+    def first_fit(
+        sat: SaturationReport,
+    ) -> tuple[SampledRun, MethodResult, float, float, SaturationReport]:
         run = data
         if sat.samples:
             run = SyntheticRun(
                 np.asarray(data.time_s, dtype=float), sat.voltage_v, theta_all, current_all, 1 / dt
             )
         start, delay0 = _delay_start(run, rig, options, sat.mask, held_mask)
-        oe = fit_output_error(run, start, delay0)
+        if sat.source == "model residual":  # the clip level is fitted with the rest
+            oe = fit_output_error(data, start, delay0, clip=sat.level_v)
+            level = float(oe.fit["clip_level_v"])
+            mask = np.abs(u) > level * (1.0 + 1e-9)
+            sat = SaturationReport(
+                "model residual", int(mask.sum()), level, np.clip(u, -level, level), mask
+            )
+            run = SyntheticRun(
+                np.asarray(data.time_s, dtype=float), sat.voltage_v, theta_all, current_all, 1 / dt
+            )
+        else:
+            oe = fit_output_error(run, start, delay0)
         floor = noise_floor_rad(theta_all, _oe_residual(run, rig, oe, options, held_mask))
-        return run, oe, floor, float(oe.fit["residual_rms_rad"] / floor)
+        return run, oe, floor, float(oe.fit["residual_rms_rad"] / floor), sat
 
-    data, output_error, floor, adequacy = first_fit(saturation)
+    data, output_error, floor, adequacy, saturation = first_fit(saturation)
     if applied_voltage_v is None and adequacy > MODEL_ADEQUACY_LIMIT:
         # the model does not explain the run: is it a drive that clipped the command?
-        found = detect_saturation(data, rig, None, options.regressor, output_error.delay_s)
+        found = detect_saturation(
+            data, rig, None, options.regressor, output_error.delay_s, held_mask
+        )
         if found.samples:
             candidate = first_fit(found)
             if candidate[3] < adequacy:
-                saturation = found
-                data, output_error, floor, adequacy = candidate
-    exclude = saturation.mask
+                data, output_error, floor, adequacy, saturation = candidate
+    exclude = saturation.mask | held_mask
     q = angle_quantum(theta_all)
     measured_white = float(output_error.fit["white_noise_rad"])
     # sensor noise beyond what the quantum itself explains (analogue noise, jitter)
