@@ -1157,7 +1157,7 @@ def output_error_fit(
         lower_list.append(0.0)
         upper_list.append(np.inf)
     fit_clip = clip_level_v is not None
-    if fit_clip:  # before the delay, which stays last
+    if clip_level_v is not None:  # before the delay, which stays last
         top = float(np.max(np.abs(u)))
         start_list.append(min(max(float(clip_level_v), 0.05 * top), top))
         lower_list.append(0.05 * top)
