@@ -148,7 +148,7 @@ class MotorConstants:
         )
 
 
-ParamVector = Sequence[float] | np.ndarray  # p = [J_eq, β'_eq, β_s]
+ParamVector = Sequence[float] | np.ndarray  # p = [J_eq, β'_eq, β_s, ...]
 
 
 class SampledRun(Protocol):

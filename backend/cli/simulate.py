@@ -22,7 +22,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -163,7 +163,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _override_value(text: str) -> object:
+def _override_value(text: str) -> bool | float | str:
     low = text.strip().lower()
     if low in ("true", "false"):
         return low == "true"
@@ -184,7 +184,7 @@ def apply_rig_sim_overrides(table: HandlebarConfig, overrides: list[str]) -> Han
     from backend.rigfile import IMPERFECTION_KEYS, imperfections_from_mapping
     from core.rig_sim import RigImperfections
 
-    simulator: dict[str, object] = {}
+    simulator: dict[str, Any] = {}  # HandlebarConfig fields, checked one by one below
     imperfect: dict[str, object] = {}
     for item in overrides:
         key, sep, raw = item.partition("=")
