@@ -1107,7 +1107,7 @@ def _oe_motor(motor: MotorConstants, include_inductance: bool) -> MotorConstants
 
 MAX_DELAY_S = 0.035
 """Largest command→measurement delay the fit considers [s] (the issue asks for 0-30 ms)."""
-DELAY_GRID_S = tuple(0.0025 * k for k in range(13))
+DELAY_GRID_S = tuple(0.005 * k for k in range(7))
 """Delays tried for the start of the output-error fit (``J_eq`` and the delay are nearly
 interchangeable at low frequency, so a local fit from 0 would stop at ``d = 0``)."""
 
@@ -1867,8 +1867,17 @@ def identify_all(
         )
 
     def refit_output_error(run: SampledRun) -> MethodResult:
+        # the self-check's refits start at the answer: a looser stop is enough (1e-6 relative)
         seed = np.array([*output_error.p, output_error.asymmetry_nm])
-        return fit_output_error(run, seed, output_error.delay_s)
+        return output_error_fit(
+            run,
+            rig,
+            [*seed[:4], output_error.delay_s],
+            replace(options.output_error, xtol=1e-6),
+            fit_delay=options.fit_delay,
+            fit_asymmetry=options.fit_asymmetry,
+            held_mask=held_mask,
+        )
 
     refits: dict[str, Callable[[SampledRun], MethodResult]] = {
         "adaptive": refit_adaptive,
