@@ -201,8 +201,9 @@ class Console:
         if driving:
             rt.request_estop()
         if self.lockstep:  # no thread: the console takes the tick itself, if it matters
-            if driving or self.recorder.active is not None:
-                self.rig.advance()  # type: ignore[attr-defined]
+            stepper = self.rig.stepper  # a lockstep console's rig always has one
+            if stepper is not None and (driving or self.recorder.active is not None):
+                stepper.advance()
                 rt.tick()
             return
         if not rt.running:

@@ -38,6 +38,8 @@ RESULTS = ROOT / "bench" / "results" / "sim_load.md"
 
 
 def stall_forever(pid: int, every_s: float, stall_s: float, stop: threading.Event, n: list[int]):
+    if every_s <= 0:
+        return  # no stalls
     while not stop.wait(every_s):
         os.kill(pid, signal.SIGSTOP)
         time.sleep(stall_s)
@@ -58,7 +60,16 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--stall-every", type=float, default=10.0, help="s between 400 ms stalls")
     ap.add_argument("--stall-ms", type=float, default=400.0)
+    ap.add_argument(
+        "--operator-timeout",
+        type=float,
+        help="safety.operator_timeout_s of the server (default: the config's 0.5 s). The "
+        "deadman runs on the wall clock by design: a frozen server outlasts it",
+    )
+    ap.add_argument("--results", default=str(RESULTS), help="where to write the table")
     args = ap.parse_args()
+    if args.operator_timeout is not None:
+        os.environ["COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S"] = str(args.operator_timeout)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         srv = Server(Scenario("sim-load", 100.0, viewer=True), Path(tmp))
@@ -133,7 +144,23 @@ def main() -> int:
         "",
         f"{platform.node()}, {os.cpu_count()} CPUs, load average at the end "
         f"{os.getloadavg()[0]:.1f}; 2 CPU hogs, 5 dashboards (stream decimation 2 + viser), "
-        f"the server frozen {args.stall_ms:.0f} ms every {args.stall_every:g} s.",
+        + (
+            f"the server frozen {args.stall_ms:.0f} ms every {args.stall_every:g} s"
+            if args.stall_every > 0
+            else "no forced stalls"
+        )
+        + (
+            f", operator deadman {args.operator_timeout:g} s."
+            if args.operator_timeout is not None
+            else ", operator deadman as configured (0.5 s)."
+        ),
+        "",
+        f"`bench/bench_sim_load.py --runs {args.runs} --stall-every {args.stall_every:g}"
+        + (
+            f" --operator-timeout {args.operator_timeout:g}`"
+            if args.operator_timeout is not None
+            else "`"
+        ),
         "",
         "| run | state | error | wall s | 400 ms stalls | faults since start |",
         "|---|---|---|---|---|---|",
@@ -146,8 +173,9 @@ def main() -> int:
     ]
     text = "\n".join(lines) + "\n"
     print(text)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text, encoding="utf-8")
+    out = Path(args.results)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding="utf-8")
     return 0 if finished == len(rows) else 1
 
 

@@ -50,14 +50,15 @@ def bus_args(port: int) -> list[str]:
     ]
 
 
-def wait_for(predicate, timeout_s: float, what: str):
+def wait_for(predicate, timeout_s: float, what: str, context=None):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
         time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    said = f": {context()}" if context is not None else ""
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}{said}")
 
 
 def start(args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen[str]:
@@ -181,20 +182,35 @@ def test_serve_on_the_can_rig_closes_the_loop_with_the_drive_process(bus, tmp_pa
 
         def arm() -> str:
             api.post("/api/operator/heartbeat", json={"holder": "two-process-test"})
-            return api.post("/api/arm").json()["mode"]
+            answer = api.post("/api/arm").json()
+            assert "mode" in answer, answer
+            return answer["mode"]
 
         def up() -> bool:
+            if serve.poll() is not None:  # exited: say why, do not wait
+                raise AssertionError(f"serve exited {serve.returncode}: {stop(serve)}")
             try:
                 return api.get("/healthz").status_code == 200
             except httpx.HTTPError:
                 return False
 
-        wait_for(up, 60, "serve")
+        wait_for(up, 90, "serve")
         ctl = DriveControlClient(control_port)
         status = wait_for(
             lambda: (s := api.get("/api/status").json())["drive_state"] and s, 10, "drive status"
         )
         assert status["rig_kind"] == "can"
+
+        def settle() -> None:
+            """Until the faults stop counting for 1 s: frames held back by a delay or a
+            duplicate still arrive after the injection is cleared, as on a real bus."""
+            last, quiet_since = fault_counts(api), time.monotonic()
+            deadline = quiet_since + 20
+            while time.monotonic() < deadline and time.monotonic() - quiet_since < 1.0:
+                time.sleep(0.2)
+                now = fault_counts(api)
+                if now != last:
+                    last, quiet_since = now, time.monotonic()
 
         def reset_to_idle() -> bool:
             if api.get("/api/status").json()["mode"] != "IDLE":
@@ -204,7 +220,12 @@ def test_serve_on_the_can_rig_closes_the_loop_with_the_drive_process(bus, tmp_pa
         # ---- the loop closes: a 5 N m rider step is estimated by the console
         wait_for(reset_to_idle, 10, "IDLE")
         assert arm() == "RUN"
-        wait_for(lambda: ctl.call("status")["state"] == "enabled", 5, "the drive enabled")
+        wait_for(
+            lambda: ctl.call("status")["state"] == "enabled",
+            5,
+            "the drive enabled",
+            lambda: (ctl.call("status"), api.get("/api/status").json()["fault"]),
+        )
         time.sleep(1.5)  # the arm blend
         ctl.call("rider", profile="step", torque_nm=5.0)
         time.sleep(3.0)
@@ -220,7 +241,12 @@ def test_serve_on_the_can_rig_closes_the_loop_with_the_drive_process(bus, tmp_pa
         for injection, code in INJECTIONS:
             wait_for(reset_to_idle, 15, f"IDLE before {injection}")
             assert arm() == "RUN", injection
-            wait_for(lambda: ctl.call("status")["state"] == "enabled", 5, "the drive enabled")
+            wait_for(
+            lambda: ctl.call("status")["state"] == "enabled",
+            5,
+            "the drive enabled",
+            lambda: (ctl.call("status"), api.get("/api/status").json()["fault"]),
+        )
             before = fault_counts(api).get(code, 0)
             ctl.call("inject", **injection)
             wait_for(
@@ -233,6 +259,7 @@ def test_serve_on_the_can_rig_closes_the_loop_with_the_drive_process(bus, tmp_pa
             # the drive is no longer driving: the console's enable 0 (or its own watchdog)
             wait_for(lambda: ctl.call("status")["state"] != "enabled", 5, f"enable 0 ← {injection}")
             ctl.call("clear")
+            settle()
         with pytest.raises(ControlError, match="error_passive"):
             ctl.call("inject", kind="error_passive")  # only a controller reports it
     finally:
