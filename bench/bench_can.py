@@ -12,7 +12,8 @@ thread (both at 100 Hz, unsynchronised, as with a real drive):
 
 * ``two-process``: ``countersteer drive`` in its own process on python-can's socketcand client
   and the socketcand stand-in of tests/socketcand_server.py (loopback TCP), this process the
-  console: voltage steps (±1.5 V, enabled) every 300 ms; the round trip is "step command sent"
+  console: voltage steps (±1.5 V for 100 ms, then 200 ms disabled) every 300 ms; the round
+  trip is "step command sent"
   → "first measurement whose current answers it (|i| > 0.5 A)", polled every 0.5 ms. No side
   channel crosses the processes: the answer is read off the physics.
 
@@ -105,7 +106,9 @@ def two_process(seconds: float) -> dict:
                     step_sent_ns = time.perf_counter_ns()
                 elif phase == 10:
                     voltage = 0.0
-                rig.write_command(voltage, True)
+                # rest phases disabled: each step is a re-arm edge, so a watchdog trip from a
+                # stall of this process costs one step, not the rest of the run
+                rig.write_command(voltage, phase < 10)
                 if k % 10 == 0:
                     rig.send_heartbeat("RUN")
                 deadline += period_ns
