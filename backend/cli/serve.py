@@ -177,20 +177,20 @@ def run(args: argparse.Namespace) -> int:
         log_level=args.log_level,
         lifespan="on",
         http=guarded_protocol(max_connections, s.header_timeout_s),
-        timeout_graceful_shutdown=s.shutdown_timeout_s,
+        timeout_graceful_shutdown=s.shutdown_timeout_s,  # type: ignore[arg-type]  # a float works
         timeout_keep_alive=5,
         h11_max_incomplete_event_size=16 * 1024,  # request line + headers
         ws_max_size=s.max_body_bytes,
         ws_ping_interval=5.0,
         ws_ping_timeout=5.0,
     )
-    server = _Server(config)
+    uvicorn_server = _Server(config)
     # SIGTERM (docker stop, systemd) takes the same path as SIGINT: the e-stop, uvicorn's
     # shutdown, the lifespan stops the console, then the signal re-raised as KeyboardInterrupt.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         with contextlib.suppress(KeyboardInterrupt):
-            server.run(sockets=[sock])
+            uvicorn_server.run(sockets=[sock])
     finally:
         console.estop()
         console.stop()  # again if the lifespan did (safe twice), or first on a forced exit
