@@ -33,12 +33,15 @@ def run(c: Console, n: int) -> list:
     return out
 
 
-def test_paper_step_rides_for_two_minutes_with_the_balancing_rider(console):
+@pytest.mark.parametrize(("speed_m_s", "seconds"), [(20.0, 120), (8.0, 30)])
+def test_paper_step_rides_for_minutes_with_the_balancing_rider(console, speed_m_s, seconds):
     run(console, 20)
+    if speed_m_s != console.settings.bike.speed_m_s:
+        console.set_speed(speed_m_s)  # the rider is designed at the bike's speed
     assert console.arm() == ("armed", "RUN")
     run(console, 150)
     console.set_rider(RiderProfile(kind="step", torque_nm=10.0, balance=True))
-    samples = run(console, 12000)  # 120 s of simulated time
+    samples = run(console, round(seconds / console.dt))  # simulated time
     assert {s.mode for s in samples} == {"RUN"}, console.runtime.status.fault
     roll = np.array([s.roll_rad for s in samples])
     assert np.max(np.abs(roll)) < 0.1  # bounded far from the 1 rad fall
