@@ -303,8 +303,6 @@ class SimulatorConstants(Protocol):
     @property
     def current_limit_a(self) -> float: ...
     @property
-    def steering_lock_rad(self) -> float: ...
-    @property
     def imperfections(self) -> RigImperfections | None: ...  # None: the ideal rig
 
 
@@ -324,7 +322,6 @@ def rig_sim_params_from_config(
         voltage_limit_v=float(cfg.voltage_limit_v),
         current_limit_a=float(cfg.current_limit_a),
         internal_dt_s=float(internal_dt_s),
-        steering_lock_rad=float(cfg.steering_lock_rad),
         imperfections=imperfections if imperfections is not None else RigImperfections(),
     )
 

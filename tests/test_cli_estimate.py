@@ -155,9 +155,7 @@ def test_observer_flags_change_the_observer_only(files, tmp_path):
 def test_round_trip_with_countersteer_simulate(tmp_path, capsys):
     pytest.importorskip("backend.cli.simulate", reason="countersteer simulate not in this build")
     run = tmp_path / "step.csv"
-    # 2 s: the 10 N m push (at 1 s, motor off) slides the bar onto its steering lock (34°,
-    # config/handlebar.toml) at 2.0 s; on the stop it rests and no estimator can see the push
-    assert main(["simulate", "--scenario", "step", "--duration", "2", "--out", str(run)]) == 0
+    assert main(["simulate", "--scenario", "step", "--duration", "3", "--out", str(run)]) == 0
     rig = tmp_path / "step.rig.toml"
     assert rig.is_file()
     out = tmp_path / "est.csv"

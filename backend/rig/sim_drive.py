@@ -74,8 +74,14 @@ MAX_SIDE_INFO = 4096  # published frames remembered for the side channel
 
 
 def default_sim_params() -> RigSimParams:
-    """The simulated rig of the shipped configuration (Table 1, config/rig.toml, handlebar.toml)."""
-    return rig_sim_params_from_config(default_plant(), load_handlebar_toml())
+    """The simulated rig of the shipped configuration (Table 1, config/rig.toml, handlebar.toml)
+    with its steering lock: the console's simulated rig has the end stop a real handlebar has.
+    The offline tools (``simulate``, the report) keep the lock-free simulator: their open-loop
+    voltage scenarios (the paper's chirp) wind the bar past any lock, where the console's
+    identification adds a centring term."""
+    cfg = load_handlebar_toml()
+    params = rig_sim_params_from_config(default_plant(), cfg)
+    return replace(params, steering_lock_rad=cfg.steering_lock_rad)
 
 
 def default_seed() -> int:
