@@ -36,8 +36,9 @@ def test_estop_shows_at_once_and_the_samples_confirm_it(page: Page, api: httpx.C
     print(f"e-stop shown ms {shown}; confirmed ms {confirmed}")
     assert statistics.median(shown) <= ESTOP_SHOWN_MEDIAN_MS, shown
     assert percentile(shown, 99) <= ESTOP_SHOWN_P99_MS, shown
-    # confirmed by the console (its samples), not only drawn locally
-    assert all(c >= s for c, s in zip(confirmed, shown, strict=True))
+    # confirmed by the console (its samples), not only drawn locally (a sample can arrive
+    # before the frame that paints the press: the two are not ordered)
+    assert len(confirmed) == PRESSES and all(c > 0.0 for c in confirmed), confirmed
     assert statistics.median(confirmed) < 1000.0, confirmed
 
 
