@@ -186,7 +186,7 @@ class GuardedH11Protocol(H11Protocol):
 
 def guarded_protocol(
     max_connections: int, header_timeout_s: float, listen_socket: socket.socket | None = None
-) -> type[H11Protocol]:
+) -> type[GuardedH11Protocol]:
     """A protocol class for ``uvicorn.Config(http=...)`` with these limits (accepting from
     ``listen_socket`` pauses at the cap)."""
     return type(
