@@ -54,10 +54,6 @@ class Scenario:
     default_duration_s: float
     voltage: Callable[[np.ndarray, float], np.ndarray | float]  # (t, duration) -> V
     rider: Callable[[float], RiderProfile]  # torque_nm -> profile
-    # The paper's open-loop voltage experiments (4.2, Fig. 5, 6, 10-12) turn the bar through
-    # radians at 0.1 Hz: its bar had no steering lock. They run without the [simulator]
-    # steering lock unless --rig-sim steering_lock_deg=... puts one back.
-    free_bar: bool = False
 
 
 def _scenarios() -> dict[str, Scenario]:
@@ -76,21 +72,18 @@ def _scenarios() -> dict[str, Scenario]:
             60.0,
             lambda t, d: signals.chirp(t, f0_hz=0.1, f1_hz=2.0, duration_s=d, amplitude_v=3.0),
             hands_off,
-            free_bar=True,
         ),
         "validation-chirp": Scenario(
             "validation chirp 0.1-4 Hz, 1 V (paper Fig. 5)",
             60.0,
             lambda t, d: signals.chirp(t, f0_hz=0.1, f1_hz=4.0, duration_s=d, amplitude_v=1.0),
             hands_off,
-            free_bar=True,
         ),
         "rectangle": Scenario(
             "bipolar rectangle 1 V, period 4 s (paper Fig. 6)",
             20.0,
             lambda t, d: signals.bipolar_rectangle(t, period_s=4.0, amplitude_v=1.0),
             hands_off,
-            free_bar=True,
         ),
         "step": Scenario(
             "rider torque step of --torque-nm at 1 s, motor at 0 V (paper section 5, Fig. 8)",
@@ -109,7 +102,6 @@ def _scenarios() -> dict[str, Scenario]:
             10.0,
             lambda t, d: signals.pwm(t, duty=0.4, amplitude_v=5.0, period_s=1.0),
             hands_off,
-            free_bar=True,
         ),
         "pwm-blocked": Scenario(
             "PWM 40 %, 5 V, period 1 s, the rider blocking the bar at 0 rad (paper section 5)",
@@ -281,11 +273,13 @@ def run(args: argparse.Namespace) -> int:
     voltage = args.voltage_gain * np.asarray(scenario.voltage(t, duration), dtype=float)
     rider = scenario.rider(float(args.torque_nm))
     rider = dc_replace(rider, start_s=rider.start_s + dt)  # simulated time runs dt ahead of rows
-    if scenario.free_bar:
-        table = dc_replace(table, steering_lock_rad=math.inf)  # the paper's free bar (above)
     table = apply_rig_sim_overrides(table, args.rig_sim)
     try:
         sim_params = rig_sim_params_from_config(plant, table)
+        # The paper's open-loop runs turn the bar through radians at 0.1 Hz: its bar had no
+        # steering lock, nor do these runs unless --rig-sim steering_lock_deg=... asks for one.
+        if any(o.partition("=")[0].strip() == "steering_lock_deg" for o in args.rig_sim):
+            sim_params = dc_replace(sim_params, steering_lock_rad=table.steering_lock_rad)
     except ValueError as exc:
         raise UsageError(f"--rig-sim: {exc}") from None
     columns = simulate_run_columns(sim_params, voltage, rider, dt, seed)
