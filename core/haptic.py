@@ -1,12 +1,13 @@
-"""The haptic loop of paper Fig. 7, one sample: rider torque → Sharp model → controller → voltage.
+"""The haptic loop of paper Fig. 7, one sample: rider torque → bike → controller → voltage.
 
 The torque estimate comes in (core.observer / core.direct run in every mode, so they are not
-part of this block); the Sharp model (eq. 1, 10) turns it into the reference steer angle δ and
-rate δ̇; the active position controller (core.controllers: the paper's PID, eq. 14–16, or the
-transparency controller of issue 12) drives the handlebar towards δ. The bike model also gives
-the one-step prediction ``δ_{k+1|k}`` (torque held) that the transparency controller inverts
-the handlebar model for. On arming, the reference starts at the measured handlebar angle and
-blends linearly into δ, so arming never jerks the bar.
+part of this block); the vehicle (:mod:`core.vehicle`: Sharp's model, eq. 1, 10, or the
+Whipple bicycle) turns it into the reference steer angle δ and rate δ̇; the active position
+controller (core.controllers: the paper's PID, eq. 14–16, or the transparency controller of
+issue 12) drives the handlebar towards δ. The bike model also gives the one-step prediction
+``δ_{k+1|k}`` (torque held) that the transparency controller inverts the handlebar model for.
+On arming, the reference starts at the measured handlebar angle and blends linearly into δ, so
+arming never jerks the bar.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ import numpy as np
 
 from core import controllers as ctl
 from core import pid as pid_mod
-from core import sharp
 from core import transparency as tr
+from core import vehicle as vh
 
 
 @dataclass(frozen=True)
@@ -30,7 +31,7 @@ class HapticParams:
 
 @dataclass(frozen=True)
 class HapticState:
-    bike_x: np.ndarray  # Sharp state [v, δ, φ, Y_r, Y_f, ψ̇, δ̇, φ̇, ψ]
+    bike_x: np.ndarray  # the vehicle's state (Sharp: [v, δ, φ, Y_r, Y_f, ψ̇, δ̇, φ̇, ψ])
     controller: ctl.ControllerState
     blend_offset_rad: float  # θ_h − δ at arm time
     time_since_arm_s: float
@@ -51,10 +52,10 @@ class HapticOutputs:
 
 
 def haptic_initial(
-    theta_rad: float, current_a: float, bank: ctl.ControllerBank
+    theta_rad: float, current_a: float, bank: ctl.ControllerBank, bike: vh.DiscreteVehicle
 ) -> HapticState:
     """Bike upright and straight (the equilibrium), reference starting at the measured angle."""
-    x0 = sharp.initial_state()
+    x0 = vh.initial_state(bike)
     return HapticState(
         bike_x=x0,
         controller=ctl.controller_initial(bank, theta_rad, current_a),
@@ -63,11 +64,11 @@ def haptic_initial(
     )
 
 
-def reset_bike(s: HapticState, theta_rad: float) -> HapticState:
+def reset_bike(s: HapticState, theta_rad: float, bike: vh.DiscreteVehicle) -> HapticState:
     """The bike upright and straight again, the reference blending from the bar's angle; the
     controller keeps its state (its disturbance estimate still holds the rider's torque)."""
     return HapticState(
-        bike_x=sharp.initial_state(),
+        bike_x=vh.initial_state(bike),
         controller=s.controller,
         blend_offset_rad=theta_rad,
         time_since_arm_s=0.0,
@@ -82,7 +83,7 @@ def _reference(p: HapticParams, delta: float, offset: float, t: float) -> float:
 def haptic_step(
     p: HapticParams,
     bank: ctl.ControllerBank,
-    bike: sharp.DiscreteSharp,
+    bike: vh.DiscreteVehicle,
     s: HapticState,
     tau_hat_nm: float,
     theta_rad: float,
@@ -95,16 +96,18 @@ def haptic_step(
     ``voltage_prev_v`` is the voltage really applied over the elapsed sample (after the
     runtime's clamp and slew). Returns the new state, the motor voltage and the outputs.
     """
-    x = sharp.step(bike, s.bike_x, tau_hat_nm)  # eq. (1), exact ZOH at the loop rate
-    delta, delta_dot = sharp.steer_outputs(x)  # eq. (10)
-    x_next = sharp.step(bike, x, tau_hat_nm)  # one-step prediction, torque held
+    x = vh.step(bike, s.bike_x, tau_hat_nm)  # eq. (1), exact ZOH at the loop rate
+    y = vh.outputs(bike, x)
+    delta, delta_dot = y.steer_angle_rad, y.steer_rate_rad_s  # eq. (10)
+    x_next = vh.step(bike, x, tau_hat_nm)  # one-step prediction, torque held
+    delta_next = vh.outputs(bike, x_next).steer_angle_rad
     t = s.time_since_arm_s + dt
     ref = _reference(p, float(delta), s.blend_offset_rad, t)
-    ref_next = _reference(p, float(x_next[sharp.DELTA]), s.blend_offset_rad, t + dt)
+    ref_next = _reference(p, float(delta_next), s.blend_offset_rad, t + dt)
     c_state, c_out = ctl.controller_step(
         bank, s.controller, ref, ref_next, theta_rad, current_a, voltage_prev_v, dt
     )
-    roll = float(x[sharp.PHI])
+    roll = y.roll_rad
     out = HapticOutputs(
         delta_rad=float(delta),
         delta_dot_rad_s=float(delta_dot),
@@ -112,9 +115,9 @@ def haptic_step(
         steer_ref_next_rad=float(ref_next),
         disturbance_nm=c_out.disturbance_nm,
         roll_rad=roll,
-        yaw_rad=float(x[sharp.PSI]),
-        yaw_rate_rad_s=float(x[sharp.YAW_RATE]),
-        lateral_velocity_m_s=float(x[sharp.V_LAT]),
+        yaw_rad=y.yaw_rad,
+        yaw_rate_rad_s=y.yaw_rate_rad_s,
+        lateral_velocity_m_s=y.lateral_velocity_m_s,
         fallen=abs(roll) > p.roll_limit_rad,
     )
     return HapticState(x, c_state, s.blend_offset_rad, t), c_out.voltage_v, out
@@ -126,9 +129,11 @@ def retune(
     new: pid_mod.PidGains,
     theta_rad: float,
     dt: float,
+    *,
+    bike: vh.DiscreteVehicle,
 ) -> HapticState:
     """Bumpless PID gain change (the integrator is shifted so the output is continuous)."""
-    delta, _ = sharp.steer_outputs(s.bike_x)
+    delta = vh.outputs(bike, s.bike_x).steer_angle_rad
     pid_state = pid_mod.pid_retune(old, new, s.controller.pid, float(delta), theta_rad, dt=dt)
     return replace(s, controller=replace(s.controller, pid=pid_state))
 

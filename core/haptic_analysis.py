@@ -11,7 +11,8 @@ exact ZOH for every continuous part, the closed loop of
   ``β_eq``, ``k`` is a new restoring term); ``τ_r`` is the rider's own (exogenous) torque;
 * the **measurement**: ``[θ_h, i]`` at the tick, optionally ``delay_samples`` older;
 * the **torque estimator** (paper's observer, current form, linear part: ``τ_sp = 0``);
-* the **bike** (Sharp, eight dynamic states; the yaw angle feeds nothing back and is dropped);
+* the **bike** (any core.vehicle, its dynamic states; the integrating ones — yaw angle — feed
+  nothing back and are dropped);
 * the **controller**, given by its linear realization (``core.pid.linear_realization`` or
   ``core.transparency.linear_realization``): ``ξ_k = A_c ξ_{k−1} + B_c v_k``,
   ``u_k = C_c ξ_{k−1} + D_c v_k`` with ``v = [θ_meas, i_meas, u_{k−1}, δ_k, δ_{k+1|k}]``.
@@ -34,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core import observer as ob
-from core import sharp
+from core import vehicle as vh
 from core.discretize import zoh
 from core.handlebar import HandlebarParams
 
@@ -49,7 +50,7 @@ __all__ = [
     "loop_stability",
 ]
 
-N_BIKE = sharp.N_DYNAMIC  # ψ dropped: an integrator that feeds nothing back
+_DELTA, _DELTA_RATE = vh.OUTPUTS.index("steer_angle_rad"), vh.OUTPUTS.index("steer_rate_rad_s")
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,7 @@ def closed_loop(
     *,
     plant: HandlebarParams,
     estimator: ob.TorqueObserver,
-    bike: sharp.DiscreteSharp,
+    bike: vh.DiscreteVehicle,
     controller: ControllerRealization,
     dt: float,
     hands: Hands | None = None,
@@ -141,7 +142,9 @@ def closed_loop(
     n_c = controller.A.shape[0]
     D = delay_samples
     # offsets in S
-    sizes = {"xp": 3, "buf": 2 * D, "xo": 4, "xb": N_BIKE, "xi": n_c, "u": 1}
+    nb = bike.n_dynamic
+    c_delta = np.asarray(bike.C)[_DELTA, :nb]
+    sizes = {"xp": 3, "buf": 2 * D, "xo": estimator.Ad.shape[0], "xb": nb, "xi": n_c, "u": 1}
     off: dict[str, slice] = {}
     pos = 0
     for key, size in sizes.items():
@@ -164,16 +167,17 @@ def closed_loop(
         buf = sel("buf")  # oldest first: [y(t_{k−D}), …, y(t_{k−1})]
         y = buf[0:2]
         buf_new = np.vstack([buf[2:], y_now])
-    IMC = np.eye(4) - estimator.gain @ estimator.C
+    n_o = estimator.Ad.shape[0]
+    IMC = np.eye(n_o) - estimator.gain @ estimator.C
     xo = IMC @ (estimator.Ad @ sel("xo") + np.outer(estimator.Bd[:, 0], u_prev[0])) + (
         estimator.gain @ y
     )
     tau_hat = xo[ob.O_TORQUE]
-    Ab = bike.Ad[:N_BIKE, :N_BIKE]
-    bb = bike.Bd[:N_BIKE, 0]
+    Ab = np.asarray(bike.Ad)[:nb, :nb]
+    bb = np.asarray(bike.Bd)[:nb, 0]
     xb = Ab @ sel("xb") + np.outer(bb, tau_hat)
-    delta = xb[sharp.DELTA]
-    delta_next = (Ab @ xb + np.outer(bb, tau_hat))[sharp.DELTA]
+    delta = c_delta @ xb
+    delta_next = c_delta @ (Ab @ xb + np.outer(bb, tau_hat))
     v = np.vstack([y, u_prev, delta, delta_next])
     xi_prev = sel("xi")
     xi = controller.A @ xi_prev + controller.B @ v
@@ -185,11 +189,11 @@ def closed_loop(
     theta_row = np.zeros(n)
     theta_row[off["xp"].start + 2] = 1.0
     delta_row = np.zeros(n)
-    delta_row[off["xb"].start + sharp.DELTA] = 1.0
+    delta_row[off["xb"]] = c_delta
     return ClosedLoop(M=M, b=b, theta_row=theta_row, delta_row=delta_row, dt=float(dt))
 
 
-def ideal_poles(bike: sharp.DiscreteSharp, hands: Hands | None = None) -> np.ndarray:
+def ideal_poles(bike: vh.DiscreteVehicle, hands: Hands | None = None) -> np.ndarray:
     """Poles of the bike held by ``hands`` with a *perfectly* transparent bar (θ_h ≡ δ).
 
     The hands act on the steer: ``τ = τ_r − k δ − c δ̇ − J_hand δ̈``, ``δ̈ = a_δ̈ x + b_δ̈ τ``,
@@ -197,15 +201,16 @@ def ideal_poles(bike: sharp.DiscreteSharp, hands: Hands | None = None) -> np.nda
     an unstable mode here (the bike's capsize at 20 m/s) belongs to the motorcycle.
     """
     hands = hands or Hands()
-    A, B = sharp.continuous_model(bike.params, bike.speed_m_s)
-    A, B = A[:N_BIKE, :N_BIKE], B[:N_BIKE, 0]
-    k_row = np.zeros(N_BIKE)
-    k_row[sharp.DELTA] = hands.stiffness_nm_per_rad
-    k_row[sharp.DELTA_RATE] = hands.damping_nm_s_per_rad
+    nb = bike.n_dynamic
+    A, B = vh.VEHICLES.get(bike.vehicle).continuous_model(bike.params, bike.speed_m_s)
+    A, B = A[:nb, :nb], B[:nb, 0]
+    C = np.asarray(bike.C)[:, :nb]
+    c_d, c_r = C[_DELTA], C[_DELTA_RATE]
+    k_row = hands.stiffness_nm_per_rad * c_d + hands.damping_nm_s_per_rad * c_r
     jh = hands.inertia_kg_m2
-    # τ (1 + J_h b_δ̈) = τ_r − (k_row + J_h a_δ̈) x
-    denom = 1.0 + jh * B[sharp.DELTA_RATE]
-    F = -(k_row + jh * A[sharp.DELTA_RATE]) / denom
+    # δ̈ = c_δ̇ (A x + B τ); τ (1 + J_h c_δ̇ B) = τ_r − (k_row + J_h c_δ̇ A) x
+    denom = 1.0 + jh * float(c_r @ B)
+    F = -(k_row + jh * (c_r @ A)) / denom
     Ad, _ = zoh(A + np.outer(B, F), B / denom, bike.dt)
     return np.linalg.eigvals(Ad)
 

@@ -15,8 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from core import controllers as ctl
-from core import haptic, sharp
+from core import haptic
 from core import observer as ob
+from core import vehicle as vh
 from core.rider import RiderProfile
 from core.rig_sim import RigSimParams, rig_initial_state, rig_step
 
@@ -29,7 +30,7 @@ class LoopBlocks:
 
     estimator: ob.TorqueObserver  # the active rider-torque estimator, feeds the bike
     bank: ctl.ControllerBank
-    bike: sharp.DiscreteSharp
+    bike: vh.DiscreteVehicle
     haptic: haptic.HapticParams
     voltage_limit_v: float  # safety stage: clamp
     slew_rate_v_per_s: float  # safety stage: slew
@@ -73,7 +74,7 @@ def simulate_loop(
     rng = rng if rng is not None else np.random.default_rng(0)
     state = rig_initial_state(0.0)
     est_state = ob.observer_initial_state(blocks.estimator, 0.0, 0.0)
-    h_state = haptic.haptic_initial(0.0, 0.0, blocks.bank)
+    h_state = haptic.haptic_initial(0.0, 0.0, blocks.bank, blocks.bike)
     line: deque[tuple[float, float]] = deque([(0.0, 0.0)] * delay_samples)
     u_prev = 0.0
     cols = {

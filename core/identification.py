@@ -66,7 +66,7 @@ from scipy import optimize, signal
 
 from core.derivatives import design_svf, filter_signal, triangle_hold
 from core.discretize import zoh
-from core.handlebar import HandlebarParams, nominal_model
+from core.handlebar import HandlebarParams, MotorConstants, nominal_model
 
 PARAMETER_NAMES = ("J_eq", "beta_eq_prime", "beta_s")
 PARAMETER_UNITS = ("kg m²", "N m s/rad", "N m")
@@ -94,58 +94,6 @@ MODEL_ADEQUACY_LIMIT = 3.0
 
 
 # ----------------------------------------------------------------------------- inputs
-
-
-@dataclass(frozen=True)
-class MotorConstants:
-    """Motor and belt constants assumed known (RIG.toml): ``R, L, k_t, k_e, N_1`` (SI)."""
-
-    R: float
-    L: float
-    k_t: float
-    k_e: float
-    N_1: float
-
-    def __post_init__(self) -> None:
-        for name in ("R", "L", "k_t", "k_e", "N_1"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(
-                    f"MotorConstants.{name} must be positive and finite, got {value!r}"
-                )
-
-    @property
-    def torque_per_volt(self) -> float:
-        """``N_1 k_t / R`` [N m/V] (eq. 7)."""
-        return self.N_1 * self.k_t / self.R
-
-    @property
-    def back_emf_damping(self) -> float:
-        """``N_1² k_t k_e / R`` [N m s/rad], the part of ``β'_eq`` due to the motor (eq. 7)."""
-        return self.N_1**2 * self.k_t * self.k_e / self.R
-
-    @property
-    def electrical_time_constant_s(self) -> float:
-        """``L / R`` [s]."""
-        return self.L / self.R
-
-    @classmethod
-    def of(cls, plant: HandlebarParams) -> MotorConstants:
-        """The motor constants of a plant."""
-        return cls(R=plant.R, L=plant.L, k_t=plant.k_t, k_e=plant.k_e, N_1=plant.N_1)
-
-    def plant(self, p: ParamVector) -> HandlebarParams:
-        """The plant with ``p = [J_eq, β'_eq, β_s]`` (raises if ``β'_eq`` < back-EMF damping)."""
-        return HandlebarParams.from_identified(
-            J_eq=float(p[0]),
-            beta_eq_prime=float(p[1]),
-            beta_s=float(p[2]),
-            R=self.R,
-            L=self.L,
-            k_t=self.k_t,
-            k_e=self.k_e,
-            N_1=self.N_1,
-        )
 
 
 ParamVector = Sequence[float] | np.ndarray  # p = [J_eq, β'_eq, β_s, ...]
@@ -453,7 +401,7 @@ class MethodResult:
     self_check_bias: np.ndarray
     unconverged: np.ndarray
     well_determined: tuple[bool, bool, bool]
-    fit: Mapping[str, float]
+    fit: Mapping[str, Any]  # floats, ints, bools and the saturation source's name
     history: ConvergenceHistory | None = None
     asymmetry_nm: float = 0.0
     delay_s: float = 0.0
@@ -965,8 +913,13 @@ def simulate_model(
     coulomb_pos_nm: float | None = None,
     coulomb_neg_nm: float | None = None,
     delay_s: float = 0.0,
+    held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> ModelRun:
     """Simulate eq. (6) with stick-slip dry friction, voltage held per sample, rider hands off.
+
+    ``held = (mask, angle, current)``: at the masked samples the bar is held by something the
+    model does not have (an end stop): the state is set to the measured angle and current, at
+    rest, and the simulation goes on from there.
 
     Parameters
     ----------
@@ -1015,7 +968,7 @@ def simulate_model(
     padded = np.concatenate([np.zeros(whole + 1), u_all])
     u_late = padded[1 : n + 1].tolist()  # u_{k-m}
     u_early = padded[:n].tolist()  # u_{k-m-1}
-    pieces: list[tuple[Any, str | None]]  # (ZOH tables, which input the piece holds)
+    pieces: list[tuple[tuple[list[tuple[float, ...]], list[float]], str | None]]
     if frac == 0.0:
         pieces = [(_tables(plant, dt), None)]
     else:
@@ -1025,11 +978,32 @@ def simulate_model(
     out_i = np.empty(n)
     out_stuck = np.empty(n, dtype=bool)
     w, i, th = float(omega0_rad_s), float(current0_a), float(theta0_rad)
+    has_friction = f_pos > 0.0 or f_neg > 0.0
+    # fast path: the whole piece without an event (most pieces), inline; else _advance
+    fast = [(tables, which, tables[0][0], tables[1][0]) for tables, which in pieces]
     for k in range(n):
+        if held is not None and held[0][k]:
+            th, w, i = float(held[1][k]), 0.0, float(held[2][k])
         out_theta[k], out_omega[k], out_i[k] = th, w, i
         out_stuck[k] = w == 0.0 and -f_neg <= nkt * i <= f_pos
-        for tables, which in pieces:
+        for tables, which, row, e in fast:
             u = u_early[k] if which == "early" else u_late[k]
+            if w != 0.0:
+                a00, a01, b0u, b0s, a10, a11, b1u, b1s, a20, a21, b2u, b2s = row
+                ts = f_pos if w > 0.0 else -f_neg
+                w_new = a00 * w + a01 * i + b0u * u + b0s * ts
+                if not (has_friction and w_new * w <= 0.0):
+                    i, th = (
+                        a10 * w + a11 * i + b1u * u + b1s * ts,
+                        (th + a20 * w + a21 * i + b2u * u + b2s * ts),
+                    )
+                    w = w_new
+                    continue
+            elif -f_neg <= nkt * i <= f_pos:
+                i_new = e * i + (1.0 - e) * u / R
+                if -f_neg <= nkt * i_new <= f_pos:
+                    i = i_new
+                    continue
             w, i, th = _advance(w, i, th, u, tables, nkt, R, f_pos, f_neg)
     return ModelRun(angle_rad=out_theta, omega_rad_s=out_omega, current_a=out_i, stuck=out_stuck)
 
@@ -1071,6 +1045,7 @@ class OutputErrorOptions:
     include_inductance: bool = True
     diff_step: float = 1e-4
     max_nfev: int = 200
+    xtol: float = 1e-8  # relative step of the scaled parameters at which the fit stops
 
 
 def _oe_motor(motor: MotorConstants, include_inductance: bool) -> MotorConstants:
@@ -1085,7 +1060,7 @@ DELAY_GRID_S = tuple(0.005 * k for k in range(7))
 interchangeable at low frequency, so a local fit from 0 would stop at ``d = 0``)."""
 
 
-def _clean_p0(p0: ParamVector) -> np.ndarray:
+def _clean_p0(p0: Sequence[float] | np.ndarray) -> np.ndarray:
     """``[J, β', β_s, Δ_s, d]`` from a 3-, 4- or 5-vector (missing: 0)."""
     out = np.zeros(5)
     v = np.asarray(p0, dtype=float)
@@ -1101,6 +1076,8 @@ def output_error_fit(
     *,
     fit_delay: bool = True,
     fit_asymmetry: bool = True,
+    held_mask: np.ndarray | None = None,
+    clip_level_v: float | None = None,
 ) -> MethodResult:
     """Fit ``[J_eq, β'_eq, f₊, f₋, d]`` so that :func:`simulate_model` driven by the recorded
     voltage reproduces the measured angle: ``min Σ (θ_meas,k − θ_sim,k(p))²``
@@ -1108,6 +1085,8 @@ def output_error_fit(
 
     No derivative of the data is taken. Standard errors: Newey-West sandwich on the Jacobian
     (the angle residual is strongly correlated). ``β_s = (f₊ + f₋)/2``, ``Δ_s = (f₊ − f₋)/2``.
+    ``clip_level_v``: the drive clips the recorded command at ``±V``; ``V`` (started there) is
+    fitted too and reported in ``fit["clip_level_v"]``.
     """
     u, theta, dt = _arrays(run)
     current = np.asarray(run.current_a, dtype=float)
@@ -1118,37 +1097,56 @@ def output_error_fit(
     fp0 = max(start[2] + start[3], 1e-3)
     fn0 = max(start[2] - start[3], 1e-3)
     d0 = min(max(start[4], 0.0), MAX_DELAY_S) if fit_delay else max(start[4], 0.0)
-    starts = [J0, b0, fp0]
-    lows = [1e-6, sim_motor.back_emf_damping * (1.0 + 1e-9), 0.0]
-    highs = [np.inf, np.inf, np.inf]
+    start_list = [J0, b0, fp0]
+    lower_list = [1e-6, sim_motor.back_emf_damping * (1.0 + 1e-9), 0.0]
+    upper_list = [np.inf, np.inf, np.inf]
     if fit_asymmetry:
-        starts.append(fn0)
-        lows.append(0.0)
-        highs.append(np.inf)
+        start_list.append(fn0)
+        lower_list.append(0.0)
+        upper_list.append(np.inf)
+    fit_clip = clip_level_v is not None
+    if clip_level_v is not None:  # before the delay, which stays last
+        top = float(np.max(np.abs(u)))
+        start_list.append(min(max(float(clip_level_v), 0.05 * top), top))
+        lower_list.append(0.05 * top)
+        upper_list.append(top * 1.001)
     if fit_delay:
-        starts.append(d0)
-        lows.append(0.0)
-        highs.append(MAX_DELAY_S)
-    x_start = np.array(starts)
+        # fitted as d + dt: a relative finite-difference step then never vanishes at d = 0
+        start_list.append(d0 + dt)
+        lower_list.append(dt)
+        upper_list.append(MAX_DELAY_S + dt)
+    x_start = np.array(start_list)
     scale = np.abs(x_start)
     if fit_delay:
         scale[-1] = dt  # the delay's natural unit
-    lower, upper = np.array(lows), np.array(highs)
+    lower, upper = np.array(lower_list), np.array(upper_list)
     x0_state = _initial_state(theta, current, dt)
+    held = None if held_mask is None or not held_mask.any() else (held_mask, theta, current)
 
     def unpack(q: np.ndarray) -> tuple[float, float, float, float, float]:
         J, b, fp = q[0], q[1], q[2]
         fn = q[3] if fit_asymmetry else fp
-        d = q[-1] if fit_delay else d0
+        d = q[-1] - dt if fit_delay else d0
         return J, b, fp, fn, d
 
+    clip_index = (3 + int(fit_asymmetry)) if fit_clip else -1
+
     def residual(x: np.ndarray) -> np.ndarray:
-        J, b, fp, fn, d = unpack(x * scale)
+        q_ = x * scale
+        J, b, fp, fn, d = unpack(q_)
         plant = _plant_or_none(sim_motor, np.array([J, b, 0.5 * (fp + fn)]))
         if plant is None:
             return np.full(theta.size, 1e3)
+        voltage = np.clip(u, -q_[clip_index], q_[clip_index]) if fit_clip else u
         sim = simulate_model(
-            plant, u, dt, *x0_state, coulomb_pos_nm=fp, coulomb_neg_nm=fn, delay_s=d
+            plant,
+            voltage,
+            dt,
+            *x0_state,
+            coulomb_pos_nm=fp,
+            coulomb_neg_nm=fn,
+            delay_s=d,
+            held=held,
         )
         return sim.angle_rad - theta
 
@@ -1160,12 +1158,14 @@ def output_error_fit(
         diff_step=options.diff_step,
         max_nfev=options.max_nfev,
         x_scale="jac",
+        xtol=options.xtol,
     )
     q = res.x * scale
     r = res.fun
-    G = res.jac / scale  # ∂θ_sim/∂x
-    cov_x, lag = _sandwich_covariance(G, r)
-    naive_x = _naive_std(G, r)
+    # covariance in the scaled parameters (well conditioned), then back to units
+    cov_scaled, lag = _sandwich_covariance(res.jac, r)
+    cov_x = cov_scaled * np.outer(scale, scale)
+    naive_x = _naive_std(res.jac, r) * scale
     # [J, β', f₊, f₋, d] → [J, β', β_s, Δ_s, d]
     k = q.size
     T = np.zeros((5, k))
@@ -1193,6 +1193,8 @@ def output_error_fit(
         "hac_lag_samples": int(lag),
         "white_noise_rad": _white_noise_std(r),
     }
+    if fit_clip:
+        fit["clip_level_v"] = float(q[clip_index])
     for name, s_ in zip(PARAMETER_NAMES, naive, strict=False):
         fit[f"naive_std_{name}"] = float(s_)
     return MethodResult(
@@ -1310,9 +1312,14 @@ class SyntheticRun:
 def synthetic_run(
     run: SampledRun,
     motor: MotorConstants,
-    p: ParamVector,
+    p: Sequence[float] | np.ndarray,
     asymmetry_nm: float = 0.0,
     delay_s: float = 0.0,
+    *,
+    encoder_phase: float = 0.0,
+    white_noise_rad: float = 0.0,
+    seed: int = 0,
+    held_mask: np.ndarray | None = None,
 ) -> SyntheticRun:
     """``run``'s voltage fed to the model ``p``; angle quantized like ``run``'s.
 
@@ -1329,10 +1336,16 @@ def synthetic_run(
         coulomb_pos_nm=float(p[2]) + asymmetry_nm,
         coulomb_neg_nm=max(float(p[2]) - asymmetry_nm, 0.0),
         delay_s=delay_s,
+        held=None if held_mask is None or not held_mask.any() else (held_mask, theta, current),
     )
     q = angle_quantum(theta)
     # Only a coarse quantum is an encoder's; sub-nanoradian steps are float noise of clean data.
-    angle = q * np.round(sim.angle_rad / q) if q > 1e-9 else sim.angle_rad
+    angle = sim.angle_rad
+    if white_noise_rad > 0.0:  # the sensor's own noise beyond its quantum, as measured
+        angle = angle + white_noise_rad * np.random.default_rng(seed).standard_normal(angle.size)
+    if q > 1e-9:
+        phase = encoder_phase * q  # where the count boundaries lie
+        angle = q * np.round((angle + phase) / q) - phase
     return SyntheticRun(
         time_s=np.arange(u.size) * dt,
         voltage_v=u.copy(),
@@ -1342,32 +1355,58 @@ def synthetic_run(
     )
 
 
+SELF_CHECK_DRAWS = ((0.0, 11), (1.0 / 3.0, 12), (2.0 / 3.0, 13))
+"""(encoder phase in counts, noise seed) of the self-check's synthetic runs."""
+SELF_CHECK_T_FACTOR = 3.182 / 3.0
+"""Three draws estimate the spread: for ``±3 σ`` to hold the truth 95 % of the time the
+spread is scaled by ``t_{0.975, 3 dof} / 3`` (Student's t with three draws)."""
+
+
 def self_check(
     result: MethodResult,
     run: SampledRun,
     motor: MotorConstants,
     refit: Callable[[SampledRun], MethodResult],
+    white_noise_rad: float = 0.0,
+    held_mask: np.ndarray | None = None,
 ) -> MethodResult:
-    """Measure the method's own bias at its estimate, and set the ``well_determined`` flags.
+    """Measure the method's own bias and spread at its estimate (a parametric bootstrap).
 
-    Simulates :func:`synthetic_run` from ``result.p`` (same voltage, same encoder quantum),
-    reruns the method (``refit``) on it and records ``p_check − result.p`` as
-    ``self_check_bias``: what the method gets wrong on data whose truth it knows. This catches
-    bias from the method's approximations (inter-sample error of the filtered regression,
-    friction events, unconverged adaptation) at this excitation and sample rate. It cannot
-    catch a rig that differs from the model (that is what the validation runs are for).
+    Simulates :func:`synthetic_run` from the estimate (same voltage, same encoder quantum at
+    two count phases, the data's white sensor noise) for each of :data:`SELF_CHECK_DRAWS`,
+    reruns the method (``refit``) on each and records the mean ``p_check − p`` as
+    ``self_check_bias`` and the draws' RMS in ``fit["self_check_rms_*"]``: what the method
+    gets wrong on data whose truth it knows, from its approximations (inter-sample error of
+    the filtered regression, friction events, unconverged adaptation) and from the sensor
+    (where the count boundaries fall). It cannot catch a rig that differs from the model
+    (that is the adequacy gate's and the validation runs' job).
     """
-    try:
-        synthetic = synthetic_run(run, motor, result.p, result.asymmetry_nm, result.delay_s)
-    except ValueError:  # the estimate is not a valid plant (β'_eq below back-EMF damping)
-        return result
-    check = refit(synthetic)
-    bias = check.p - result.p
-    extra_bias = np.array(
-        [check.asymmetry_nm - result.asymmetry_nm, check.delay_s - result.delay_s]
-    )
+    biases, extras = [], []
+    for phase, seed in SELF_CHECK_DRAWS:
+        try:
+            synthetic = synthetic_run(
+                run,
+                motor,
+                result.p,
+                result.asymmetry_nm,
+                result.delay_s,
+                encoder_phase=phase,
+                white_noise_rad=white_noise_rad,
+                seed=seed,
+                held_mask=held_mask,
+            )
+        except ValueError:  # the estimate is not a valid plant (β'_eq below back-EMF damping)
+            return result
+        check = refit(synthetic)
+        biases.append(check.p - result.p)
+        extras.append([check.asymmetry_nm - result.asymmetry_nm, check.delay_s - result.delay_s])
+    biases_a, extras_a = np.array(biases), np.array(extras)
+    bias, extra_bias = biases_a.mean(axis=0), extras_a.mean(axis=0)
     fit = dict(result.fit)
-    fit["self_check_nrmse_angle"] = nrmse(synthetic.angle_rad, np.asarray(run.angle_rad))
+    for name, value in zip(PARAMETER_NAMES, np.sqrt(np.mean(biases_a**2, axis=0)), strict=True):
+        fit[f"self_check_rms_{name}"] = float(value)
+    fit["self_check_rms_asymmetry"] = float(np.sqrt(np.mean(extras_a[:, 0] ** 2)))
+    fit["self_check_rms_delay"] = float(np.sqrt(np.mean(extras_a[:, 1] ** 2)))
     return replace(
         result,
         self_check_bias=bias,
@@ -1433,6 +1472,7 @@ def detect_saturation(
     applied_voltage_v: np.ndarray | None = None,
     options: RegressorOptions = RegressorOptions(),
     delay_s: float = 0.0,
+    held_mask: np.ndarray | None = None,
 ) -> SaturationReport:
     """Find the samples where the drive clipped (or current-limited) the command.
 
@@ -1454,9 +1494,12 @@ def detect_saturation(
     none = SaturationReport("none", 0, math.nan, u, np.zeros(u.size, dtype=bool))
     current = np.asarray(data.current_a, dtype=float)
     x0 = _initial_state(theta, current, dt)
+    held = None if held_mask is None or not held_mask.any() else (held_mask, theta, current)
 
     def oe_rms(voltage: np.ndarray, exclude: np.ndarray | None) -> float:
         run = SyntheticRun(data.time_s, voltage, theta, current, 1.0 / dt)
+        if held_mask is not None and held_mask.any():
+            exclude = held_mask if exclude is None else (exclude | held_mask)
         try:
             reg_options = replace(options, exclude=exclude, delay_s=delay_s)
             fit = lsq_fit(build_regressor(run, motor, reg_options))
@@ -1471,6 +1514,7 @@ def detect_saturation(
             coulomb_pos_nm=max(fit.coulomb_pos_nm, 0.0),
             coulomb_neg_nm=max(fit.coulomb_neg_nm, 0.0),
             delay_s=delay_s,
+            held=held,
         )
         return float(np.sqrt(np.mean((sim.angle_rad - theta) ** 2)))
 
@@ -1481,7 +1525,8 @@ def detect_saturation(
         mask = magnitude > level * (1.0 + 1e-9)
         if level <= 0.0 or mask.sum() < max(3, u.size // 1000):
             return math.inf
-        return oe_rms(np.clip(u, -level, level), mask)
+        # the clipped command is the applied voltage if the level is right: no exclusion
+        return oe_rms(np.clip(u, -level, level), None)
 
     base = oe_rms(u, None)
     grid = [top * f for f in np.arange(0.95, 0.29, -0.05)]
@@ -1534,6 +1579,46 @@ class IdentificationReport:
         return self.results[self.default_method]
 
 
+def detect_end_stops(data: SampledRun, motor: MotorConstants, friction_nm: float) -> np.ndarray:
+    """Samples where the bar is held at an end stop (a steering lock) the model does not have.
+
+    Evidence: at the run's extreme angle (within two quanta), not moving over ±1 sample, the
+    motor pushing outward harder than ``1.05 × friction_nm + 0.05`` N m (the largest dry
+    friction, ``f₊`` or ``f₋``: friction alone could not hold it there), on at least three
+    samples. Each such episode is extended over the neighbouring samples still at the
+    extreme with the motor pushing outward at all, and the samples arriving and leaving.
+    """
+    _, theta, _ = _arrays(data)
+    current = np.asarray(data.current_a, dtype=float)
+    q = angle_quantum(theta)
+    tol = max(2.0 * q, 1e-6)
+    n = theta.size
+    still = np.zeros(n, dtype=bool)
+    still[1:-1] = np.abs(theta[2:] - theta[:-2]) <= tol
+    torque = motor.N_1 * motor.k_t * current
+    high = theta >= theta.max() - tol
+    low = theta <= theta.min() + tol
+    outward = (high & (torque > 0.0)) | (low & (torque < 0.0))
+    limit = 1.05 * max(friction_nm, 0.0) + 0.05
+    evidence = still & ((high & (torque > limit)) | (low & (torque < -limit)))
+    if evidence.sum() < 3:
+        return np.zeros(n, dtype=bool)
+    candidate = (still & outward) | evidence
+    held = evidence.copy()
+    for _ in range(n):  # grow each episode through its contiguous candidates
+        grown = held.copy()
+        grown[1:] |= held[:-1] & candidate[1:]
+        grown[:-1] |= held[1:] & candidate[:-1]
+        if np.array_equal(grown, held):
+            break
+        held = grown
+    extreme = high | low
+    near = held.copy()
+    near[1:] |= held[:-1]
+    near[:-1] |= held[1:]
+    return held | (near & extreme)
+
+
 def noise_floor_rad(theta: np.ndarray, residual: np.ndarray) -> float:
     """What an adequate model's angle residual should be, for any angle sensor [rad].
 
@@ -1549,7 +1634,11 @@ def noise_floor_rad(theta: np.ndarray, residual: np.ndarray) -> float:
 
 
 def _delay_start(
-    data: SampledRun, rig: MotorConstants, options: IdentificationOptions, exclude: np.ndarray
+    data: SampledRun,
+    rig: MotorConstants,
+    options: IdentificationOptions,
+    exclude: np.ndarray,
+    held_mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """``([J, β', β_s, Δ_s], d)`` to start the output-error fit from: for each delay of
     :data:`DELAY_GRID_S` the delay-aware least squares, then the one whose simulated angle is
@@ -1559,6 +1648,8 @@ def _delay_start(
     x0 = _initial_state(theta, current, dt)
     best: tuple[float, np.ndarray, float] | None = None
     grid = DELAY_GRID_S if options.fit_delay else (0.0,)
+    if held_mask is not None:
+        exclude = exclude | held_mask
     for d in grid:
         reg_options = replace(
             options.regressor,
@@ -1579,6 +1670,7 @@ def _delay_start(
             coulomb_pos_nm=max(fit.coulomb_pos_nm, 0.0),
             coulomb_neg_nm=max(fit.coulomb_neg_nm, 0.0),
             delay_s=d,
+            held=None if held_mask is None or not held_mask.any() else (held_mask, theta, current),
         )
         cost = float(np.mean((sim.angle_rad - theta) ** 2))
         if best is None or cost < best[0]:
@@ -1631,7 +1723,23 @@ def identify_all(
     else:
         saturation = no_saturation
 
-    def fit_output_error(run: SampledRun, start: np.ndarray, delay0: float) -> MethodResult:
+    # An end stop holds the bar where the model would move it: find it (the regression needs
+    # nothing, stuck samples are masked out of it; the simulation restarts from the data)
+    # friction from the samples away from the extreme angles (an end stop's impacts would
+    # spoil the regression)
+    tol = max(2.0 * angle_quantum(theta_all), 1e-6)
+    extremes = (theta_all >= theta_all.max() - tol) | (theta_all <= theta_all.min() + tol)
+    try:
+        first_lsq = lsq_fit(
+            build_regressor(data, rig, replace(options.regressor, exclude=extremes))
+        )
+    except ValueError:  # too little left: take the whole run
+        first_lsq = lsq_fit(build_regressor(data, rig, options.regressor))
+    held_mask = detect_end_stops(data, rig, float(first_lsq.p[2]) + abs(first_lsq.asymmetry_nm))
+
+    def fit_output_error(
+        run: SampledRun, start: np.ndarray, delay0: float, clip: float | None = None
+    ) -> MethodResult:
         return output_error_fit(
             run,
             rig,
@@ -1639,29 +1747,49 @@ def identify_all(
             options.output_error,
             fit_delay=options.fit_delay,
             fit_asymmetry=options.fit_asymmetry,
+            held_mask=held_mask,
+            clip_level_v=clip,
         )
 
-    def first_fit(sat: SaturationReport) -> tuple[SampledRun, MethodResult, float, float]:
+    def first_fit(
+        sat: SaturationReport,
+    ) -> tuple[SampledRun, MethodResult, float, float, SaturationReport]:
         run = data
         if sat.samples:
             run = SyntheticRun(
                 np.asarray(data.time_s, dtype=float), sat.voltage_v, theta_all, current_all, 1 / dt
             )
-        start, delay0 = _delay_start(run, rig, options, sat.mask)
-        oe = fit_output_error(run, start, delay0)
-        floor = noise_floor_rad(theta_all, _oe_residual(run, rig, oe, options))
-        return run, oe, floor, float(oe.fit["residual_rms_rad"] / floor)
+        start, delay0 = _delay_start(run, rig, options, sat.mask, held_mask)
+        if sat.source == "model residual":  # the clip level is fitted with the rest
+            oe = fit_output_error(data, start, delay0, clip=sat.level_v)
+            level = float(oe.fit["clip_level_v"])
+            mask = np.abs(u) > level * (1.0 + 1e-9)
+            sat = SaturationReport(
+                "model residual", int(mask.sum()), level, np.clip(u, -level, level), mask
+            )
+            run = SyntheticRun(
+                np.asarray(data.time_s, dtype=float), sat.voltage_v, theta_all, current_all, 1 / dt
+            )
+        else:
+            oe = fit_output_error(run, start, delay0)
+        floor = noise_floor_rad(theta_all, _oe_residual(run, rig, oe, options, held_mask))
+        return run, oe, floor, float(oe.fit["residual_rms_rad"] / floor), sat
 
-    data, output_error, floor, adequacy = first_fit(saturation)
+    data, output_error, floor, adequacy, saturation = first_fit(saturation)
     if applied_voltage_v is None and adequacy > MODEL_ADEQUACY_LIMIT:
         # the model does not explain the run: is it a drive that clipped the command?
-        found = detect_saturation(data, rig, None, options.regressor, output_error.delay_s)
+        found = detect_saturation(
+            data, rig, None, options.regressor, output_error.delay_s, held_mask
+        )
         if found.samples:
             candidate = first_fit(found)
             if candidate[3] < adequacy:
-                saturation = found
-                data, output_error, floor, adequacy = candidate
-    exclude = saturation.mask
+                data, output_error, floor, adequacy, saturation = candidate
+    exclude = saturation.mask | held_mask
+    q = angle_quantum(theta_all)
+    measured_white = float(output_error.fit["white_noise_rad"])
+    # sensor noise beyond what the quantum itself explains (analogue noise, jitter)
+    white_noise = measured_white if measured_white > 1.2 * q / math.sqrt(12.0) else 0.0
 
     def regressor(run: SampledRun, delay_s: float) -> Regressor:
         reg_options = replace(
@@ -1687,8 +1815,17 @@ def identify_all(
         )
 
     def refit_output_error(run: SampledRun) -> MethodResult:
+        # the self-check's refits start at the answer: a looser stop is enough (1e-6 relative)
         seed = np.array([*output_error.p, output_error.asymmetry_nm])
-        return fit_output_error(run, seed, output_error.delay_s)
+        return output_error_fit(
+            run,
+            rig,
+            [*seed[:4], output_error.delay_s],
+            replace(options.output_error, xtol=1e-6),
+            fit_delay=options.fit_delay,
+            fit_asymmetry=options.fit_asymmetry,
+            held_mask=held_mask,
+        )
 
     refits: dict[str, Callable[[SampledRun], MethodResult]] = {
         "adaptive": refit_adaptive,
@@ -1701,7 +1838,8 @@ def identify_all(
             continue
         result = output_error if method == "output-error" else refits[method](data)
         if options.self_check:
-            result = self_check(result, data, rig, refits[method])
+            result = self_check(result, data, rig, refits[method], white_noise, held_mask)
+        result = replace(result, fit={**result.fit, "end_stop_samples": int(held_mask.sum())})
         results[method] = assess(result, adequacy, floor, saturation)
     ordered = {m: results[m] for m in METHODS if m in results}
     default = DEFAULT_METHOD if DEFAULT_METHOD in ordered else next(iter(ordered))
@@ -1723,10 +1861,15 @@ def identify_all(
 
 
 def _oe_residual(
-    data: SampledRun, rig: MotorConstants, result: MethodResult, options: IdentificationOptions
+    data: SampledRun,
+    rig: MotorConstants,
+    result: MethodResult,
+    options: IdentificationOptions,
+    held_mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """The output-error residual of ``result`` on ``data`` (simulated − measured angle)."""
     u, theta, dt = _arrays(data)
+    current = np.asarray(data.current_a, dtype=float)
     motor = _oe_motor(rig, options.output_error.include_inductance)
     plant = _plant_or_none(motor, result.p)
     if plant is None:
@@ -1735,10 +1878,11 @@ def _oe_residual(
         plant,
         u,
         dt,
-        *_initial_state(theta, np.asarray(data.current_a, dtype=float), dt),
+        *_initial_state(theta, current, dt),
         coulomb_pos_nm=max(result.coulomb_pos_nm, 0.0),
         coulomb_neg_nm=max(result.coulomb_neg_nm, 0.0),
         delay_s=result.delay_s,
+        held=None if held_mask is None or not held_mask.any() else (held_mask, theta, current),
     )
     return sim.angle_rad - theta
 
@@ -1761,8 +1905,12 @@ def assess(
     """
     stat = np.asarray(result.std, dtype=float)
     bias = np.asarray(result.self_check_bias, dtype=float)
-    honest = np.sqrt(stat**2 + np.where(np.isfinite(bias), bias, 0.0) ** 2)
-    fit: dict[str, Any] = dict(result.fit)  # floats, and the saturation source (a name)
+    spread: np.ndarray = np.array(
+        [result.fit.get(f"self_check_rms_{name}", math.nan) for name in PARAMETER_NAMES]
+    )
+    spread = SELF_CHECK_T_FACTOR * np.where(np.isfinite(spread), spread, 0.0)
+    honest = np.sqrt(stat**2 + spread**2)
+    fit = dict(result.fit)
     for name, value in zip(PARAMETER_NAMES, stat, strict=True):
         fit[f"statistical_std_{name}"] = float(value)
     fit["model_adequacy_ratio"] = adequacy
@@ -1824,14 +1972,19 @@ def assess(
             )
     flags = tuple(name not in reasons for name in ("J_eq", "beta_eq_prime", "beta_s"))
     extra_flags = {name: name not in reasons for name in ("coulomb_pos", "coulomb_neg", "delay")}
+    friction_spread = SELF_CHECK_T_FACTOR * np.array(
+        [
+            result.fit.get("self_check_rms_beta_s", 0.0),
+            result.fit.get("self_check_rms_asymmetry", 0.0),
+        ]
+    )
     extra_honest = np.sqrt(
         np.asarray(result.extra_std, dtype=float) ** 2
-        + np.where(np.isfinite(result.extra_bias), result.extra_bias, 0.0) ** 2
+        + friction_spread[1] ** 2 * np.array([1, 0])
+        + (SELF_CHECK_T_FACTOR * result.fit.get("self_check_rms_delay", 0.0)) ** 2
+        * np.array([0, 1])
     )
-    friction_bias = np.array([bias[2], asym_bias])
-    friction_cov = np.asarray(result.friction_cov, dtype=float) + np.diag(
-        np.where(np.isfinite(friction_bias), friction_bias, 0.0) ** 2
-    )
+    friction_cov = np.asarray(result.friction_cov, dtype=float) + np.diag(friction_spread**2)
     return replace(
         result,
         std=honest,

@@ -4,6 +4,7 @@ linear, and whose stability verdicts must agree where it is not."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -196,9 +197,14 @@ def test_growth_rate_of_the_linear_rig_matches_the_largest_pole():
     rider = RiderProfile("step", torque_nm=1e-9, start_s=0.05)  # long before any limit
     trace = simulate_loop(_linear_rig(LINEAR), blocks, rider, 160, DT, delay_samples=1)
     env = np.abs(trace.voltage_v)
-    a, b = np.max(env[10:20]), np.max(env[50:60])
     assert np.max(env[:60]) < 1e5  # nothing reached a limit
-    assert (b / a) ** (1.0 / 40.0) == pytest.approx(radius, rel=1e-2)
+    # a growing oscillation v_k = A r^k cos(ωk + φ) has v_k² − v_{k−1} v_{k+1} = A² r^{2k} sin²ω
+    # exactly: its log is a line of slope 2 ln r (fitted where the largest mode dominates)
+    v = trace.voltage_v
+    k = np.arange(30, 58)
+    e = v[k] ** 2 - v[k - 1] * v[k + 1]
+    slope = np.polyfit(k, np.log(e), 1)[0]
+    assert math.exp(slope / 2.0) == pytest.approx(radius, rel=5e-3)
     worst = max(ha.loop_stability(loop, ha.ideal_poles(blocks.bike)).poles, key=abs)
     k = np.arange(20, 60)
     late = trace.voltage_v[20:60] / radius ** (k - 20)  # the growth taken out

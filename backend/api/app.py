@@ -28,7 +28,6 @@ from backend.api.routes import ROUTERS
 from backend.api.stream_hub import StreamHub
 from backend.api.views import poles_list, status_dict
 from backend.console import Console
-from backend.control.recorder import RecordingError
 from backend.errors import CountersteerError
 from backend.paths import REPO_ROOT
 
@@ -50,11 +49,9 @@ def error_response(status: int, code: str, message: str, **extra: Any) -> JSONRe
 
 
 async def _refusal(request: Request, exc: Exception) -> JSONResponse:
-    if isinstance(exc, CountersteerError):
-        return error_response(exc.status, exc.code, str(exc), **exc.extra)
-    # RecordingError (backend/control/recorder.py) does not derive from CountersteerError yet
-    code = getattr(exc, "code", "refused")
-    return error_response(404 if code == "not_found" else 409, code, str(exc))
+    """The one handler of every refusal (``CountersteerError`` and all that derive from it)."""
+    assert isinstance(exc, CountersteerError)
+    return error_response(exc.status, exc.code, str(exc), **exc.extra)
 
 
 async def _http_error(request: Request, exc: Exception) -> JSONResponse:
@@ -188,9 +185,9 @@ def create_app(console: Console, *, manage_lifecycle: bool = True) -> FastAPI:
         )
     # outermost: the guard decides from the headers, before any body is read
     app.state.guard_refusals = {}  # by code, counted by the guard (for /metrics)
+    app.state.connection_stats = {}  # the served protocol's counters (countersteer serve)
     app.add_middleware(RequestGuard, console=console, refused=app.state.guard_refusals)
     app.add_exception_handler(CountersteerError, _refusal)
-    app.add_exception_handler(RecordingError, _refusal)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     for router in ROUTERS:

@@ -46,6 +46,7 @@ def status_dict(
         "fault": st.fault.as_dict() if st.fault else None,
         "fault_history": [f.as_dict() for f in list(rt.fault_history)[-20:]],
         "speed_m_s": st.speed_m_s,
+        "vehicle": console.vehicle_name,
         "rig_kind": st.rig_kind,
         "rate_hz": st.rate_hz,
         "time_s": st.time_s,
@@ -74,7 +75,12 @@ def status_dict(
     }
 
 
-def metrics_text(console: Console, hub: StreamHub, refused: dict[str, int]) -> str:
+def metrics_text(
+    console: Console,
+    hub: StreamHub,
+    refused: dict[str, int],
+    connections: dict[str, int] | None = None,
+) -> str:
     rt = console.runtime
     f = rt.timing_figures()
     st = rt.status
@@ -124,6 +130,12 @@ def metrics_text(console: Console, hub: StreamHub, refused: dict[str, int]) -> s
     ]
     for code, count in sorted(refused.items()):
         lines.append(f'countersteer_requests_refused_total{{code="{code}"}} {count}')
+    lines += [
+        "# HELP countersteer_connections_total Connection events at the cap and deadlines.",
+        "# TYPE countersteer_connections_total counter",
+    ]
+    for event, count in sorted((connections or {}).items()):
+        lines.append(f'countersteer_connections_total{{event="{event}"}} {count}')
     latest = rt.ring.latest()
     if latest is not None and math.isfinite(latest.rider_torque_nm):
         lines += [

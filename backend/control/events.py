@@ -39,6 +39,7 @@ KINDS = (
     "observer",
     "controller",
     "speed",
+    "vehicle",
     "parameters",
     "rider",
     "identification_start",

@@ -157,7 +157,9 @@ class ControlRuntime:
         """The virtual bike (model, speed, state) while it runs (RUN), else None. Any thread:
         two reference reads of immutable values; the simulated balancing rider watches this."""
         hs, bike = self._haptic_state, self._design.bike
-        return None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x)
+        return (
+            None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x, bike.vehicle)
+        )
 
     def timing_figures(self) -> TimingFigures:
         return self.timing.figures()
@@ -507,8 +509,11 @@ class ControlRuntime:
         cap = self._capture
         if cap is not None:
             self.events.append(
-                "identification_end", f"identification {cap.run_id}: excitation done",
-                self.status.time_s, run_id=cap.run_id, outcome="done",
+                "identification_end",
+                f"identification {cap.run_id}: excitation done",
+                self.status.time_s,
+                run_id=cap.run_id,
+                outcome="done",
             )
         self._plan = None
         self._capture = None
@@ -523,8 +528,11 @@ class ControlRuntime:
             self._capture.aborted = why
             cap = self._capture
             self.events.append(
-                "identification_end", f"identification {cap.run_id} aborted: {why}",
-                self.status.time_s, run_id=cap.run_id, outcome="aborted",
+                "identification_end",
+                f"identification {cap.run_id} aborted: {why}",
+                self.status.time_s,
+                run_id=cap.run_id,
+                outcome="aborted",
             )
             self._plan = None
             self._capture = None
@@ -571,7 +579,9 @@ class ControlRuntime:
                 raise cmd.CommandRefusedError(
                     "drive_fault", f"the drive reports {status.state} ({faults})"
                 )
-            self._haptic_state = haptic.haptic_initial(m.angle_rad, m.current_a, self._design.bank)
+            self._haptic_state = haptic.haptic_initial(
+                m.angle_rad, m.current_a, self._design.bank, self._design.bike
+            )
             self._mode = Mode.RUN
             self.events.append("arm", "armed: IDLE → RUN", t)
             return "armed"
@@ -592,11 +602,11 @@ class ControlRuntime:
                 if self._haptic_state is None:
                     m = self._last_measurement
                     self._haptic_state = haptic.haptic_initial(
-                        m.angle_rad, m.current_a, self._design.bank
+                        m.angle_rad, m.current_a, self._design.bank, self._design.bike
                     )
                 else:
                     self._haptic_state = haptic.reset_bike(
-                        self._haptic_state, self._last_measurement.angle_rad
+                        self._haptic_state, self._last_measurement.angle_rad, self._design.bike
                     )
             self.events.append("bike_reset", "bike upright", t)
             return "bike upright"
@@ -606,6 +616,13 @@ class ControlRuntime:
             self._reset_latch(t)
             return "reset"
         if isinstance(c, cmd.SetSpeed):
+            if c.bike_model.vehicle != self._design.bike.vehicle and mode in (
+                Mode.RUN,
+                Mode.IDENTIFY,
+            ):
+                raise cmd.CommandRefusedError(
+                    "disarm_first", "the vehicle changes only when disarmed; nothing changed"
+                )
             self._design = replace(self._design, bike=c.bike_model)
             return "speed set"  # the bike state keeps its meaning across speeds
         if isinstance(c, cmd.ApplyDesign):
@@ -638,7 +655,9 @@ class ControlRuntime:
             self._ident_index = 0
             self._mode = Mode.IDENTIFY
             self.events.append(
-                "identification_start", f"identification {c.plan.run_id} started", t,
+                "identification_start",
+                f"identification {c.plan.run_id} started",
+                t,
                 run_id=c.plan.run_id,
             )
             return "started"
@@ -677,7 +696,7 @@ class ControlRuntime:
             )
         if self._haptic_state is not None and m is not None:
             self._haptic_state = haptic.retune(
-                self._haptic_state, old.pid, new.pid, m.angle_rad, self.dt
+                self._haptic_state, old.pid, new.pid, m.angle_rad, self.dt, bike=old.bike
             )
             if new.bank.transparency is not old.bank.transparency:
                 self._haptic_state = haptic.redesign_transparency(

@@ -6,6 +6,7 @@ from backend.api.routes import (
     controller,
     events,
     identification,
+    kinds,
     operator,
     parameters,
     recordings,
@@ -26,6 +27,7 @@ ROUTERS = (
     parameters.router,
     recordings.router,
     events.router,
+    kinds.router,
 )
 
 __all__ = ["ROUTERS"]
