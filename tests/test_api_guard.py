@@ -27,6 +27,7 @@ def world(tmp_path_factory):
     settings = load_settings(
         paths={"data_dir": tmp_path_factory.mktemp("d")},
         server={"token": TOKEN, "allowed_hosts": ["console.lab"], "body_timeout_s": 0.2},
+        safety={"operator_timeout_s": 60.0},  # the deadman is tested on its own
     )
     console = Console(settings, lockstep=True, with_viewer=False)
     console.start()
@@ -50,6 +51,7 @@ def idle(world):
     if console.runtime.status.mode.value != "IDLE":
         console.reset()
     assert console.runtime.status.mode.value == "IDLE"
+    console.heartbeat("test")  # RUN needs an operator's lease
     return world
 
 
