@@ -157,7 +157,9 @@ class ControlRuntime:
         """The virtual bike (model, speed, state) while it runs (RUN), else None. Any thread:
         two reference reads of immutable values; the simulated balancing rider watches this."""
         hs, bike = self._haptic_state, self._design.bike
-        return None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x)
+        return (
+            None if hs is None else BikeView(bike.params, bike.speed_m_s, hs.bike_x, bike.vehicle)
+        )
 
     def timing_figures(self) -> TimingFigures:
         return self.timing.figures()
@@ -603,6 +605,13 @@ class ControlRuntime:
             self._reset_latch(t)
             return "reset"
         if isinstance(c, cmd.SetSpeed):
+            if c.bike_model.vehicle != self._design.bike.vehicle and mode in (
+                Mode.RUN,
+                Mode.IDENTIFY,
+            ):
+                raise cmd.CommandRefusedError(
+                    "disarm_first", "the vehicle changes only when disarmed; nothing changed"
+                )
             self._design = replace(self._design, bike=c.bike_model)
             return "speed set"  # the bike state keeps its meaning across speeds
         if isinstance(c, cmd.ApplyDesign):
@@ -676,7 +685,7 @@ class ControlRuntime:
             )
         if self._haptic_state is not None and m is not None:
             self._haptic_state = haptic.retune(
-                self._haptic_state, old.pid, new.pid, m.angle_rad, self.dt
+                self._haptic_state, old.pid, new.pid, m.angle_rad, self.dt, bike=old.bike
             )
         self._design = replace(new, bike=old.bike) if new.bike is None else new
 
