@@ -151,7 +151,9 @@ def test_estop_gets_through_half_open_connections_and_rest_still_answers(shared)
         assert_estop_taken(srv, url)
         # beyond the cap the oldest idle connection makes room: the API still answers
         wait_for(lambda: _answers(f"{srv.url}/healthz"), 30)
-        assert load.stats()["closed_by_server"] >= 1500 - 128
+        # and nothing beyond it is kept: every connection past the cap is closed (refused at
+        # once, evicted, or timed out after its 0.5 s header deadline), however late
+        wait_for(lambda: load.stats()["closed_by_server"] >= 1500 - 128, 60)
     finally:
         load.stop()
 
