@@ -21,8 +21,16 @@ from pydantic_settings import (
 )
 from pydantic_settings import SettingsError as PydanticSettingsError
 
-from backend.kinds import ObserverKindName, VehicleName
 from backend.paths import config_dir
+
+
+def _one_of(kind: str, name: str, names: tuple[str, ...]) -> str:
+    """``name`` if registered, else the error listing the registered names."""
+    if name not in names:
+        quoted = [repr(n) for n in names]
+        known = ", ".join(quoted[:-1]) + " or " + quoted[-1] if len(quoted) > 1 else quoted[0]
+        raise ValueError(f"unknown {kind} {name!r}: input should be {known}")
+    return name
 
 
 class _Section(BaseModel):
@@ -81,11 +89,18 @@ class RigSettings(_Section):
 
 
 class BikeSettings(_Section):
-    vehicle: VehicleName = "sharp1971"  # a name of core.vehicle.VEHICLES
+    vehicle: str = "sharp1971"  # a name of core.vehicle.VEHICLES
     speed_m_s: float = Field(20.0, gt=0.0)
     min_speed_m_s: float = Field(2.0, gt=0.0)
     max_speed_m_s: float = Field(60.0, gt=0.0)
     roll_limit_rad: float = Field(1.0, gt=0.0, le=1.5)
+
+    @field_validator("vehicle")
+    @classmethod
+    def _known_vehicle(cls, vehicle: str) -> str:
+        from core.vehicle import VEHICLES
+
+        return _one_of("vehicle", vehicle, VEHICLES.names())
 
     @model_validator(mode="after")
     def _range(self) -> BikeSettings:
@@ -103,7 +118,14 @@ class PidSettings(_Section):
 
 
 class ObserverSettings(_Section):
-    kind: ObserverKindName = "luenberger"  # an observer of core.estimators.ESTIMATORS
+    kind: str = "luenberger"  # an observer of core.estimators.ESTIMATORS
+
+    @field_validator("kind")
+    @classmethod
+    def _known_kind(cls, kind: str) -> str:
+        from core.estimators import OBSERVER_KINDS  # read when validated: settings stay light
+
+        return _one_of("observer", kind, OBSERVER_KINDS)
     settling_time_s: float = Field(0.2, gt=0.0)
     overshoot: float = Field(0.05, gt=0.0, lt=1.0)
     torque_random_walk_nm_per_sqrt_s: float = Field(2.0, gt=0.0)

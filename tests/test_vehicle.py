@@ -109,7 +109,8 @@ def test_the_registry_lists_both_vehicles_for_settings_api_and_dashboard():
     assert listing["vehicles"]["default"] == "sharp1971"
     assert [c["name"] for c in listing["observers"]["choices"]] == ["luenberger", "kalman"]
     with pytest.raises(
-        SettingsError, match=r"bike\.vehicle: Input should be 'sharp1971' or 'whipple'"
+        SettingsError,
+        match=r"bike\.vehicle: .*unknown vehicle 'tandem': input should be 'sharp1971' or 'whip",
     ):
         load_settings(bike={"vehicle": "tandem"})
 
