@@ -192,7 +192,13 @@ def apply_rig_sim_overrides(table: HandlebarConfig, overrides: list[str]) -> Han
         if not sep or not key:
             raise UsageError(f"--rig-sim {item!r}: expected KEY=VALUE")
         value = _override_value(raw)
-        if key in SIMULATOR_KEYS:
+        if key == "steering_lock_deg":  # the end stop, ± degrees; inf: none
+            if isinstance(value, bool) or not isinstance(value, float) or not value > 0.0:
+                raise UsageError(
+                    f"--rig-sim steering_lock_deg must be > 0 (inf: none), got {raw!r}"
+                )
+            simulator["steering_lock_rad"] = math.radians(value)
+        elif key in SIMULATOR_KEYS:
             floor_ok = key == "current_noise_std_a" and value == 0.0  # noise may be off
             bad = isinstance(value, bool) or not isinstance(value, float) or not value > 0.0
             if bad and not floor_ok:
@@ -202,7 +208,7 @@ def apply_rig_sim_overrides(table: HandlebarConfig, overrides: list[str]) -> Han
         elif key in IMPERFECTION_KEYS:
             imperfect[key] = value
         else:
-            known = ", ".join((*SIMULATOR_KEYS, *IMPERFECTION_KEYS))
+            known = ", ".join((*SIMULATOR_KEYS, "steering_lock_deg", *IMPERFECTION_KEYS))
             raise UsageError(f"--rig-sim: unknown key {key!r} (known: {known})")
     if imperfect:
         base = table.imperfections or RigImperfections()
@@ -270,6 +276,10 @@ def run(args: argparse.Namespace) -> int:
     table = apply_rig_sim_overrides(table, args.rig_sim)
     try:
         sim_params = rig_sim_params_from_config(plant, table)
+        # The paper's open-loop runs turn the bar through radians at 0.1 Hz: its bar had no
+        # steering lock, nor do these runs unless --rig-sim steering_lock_deg=... asks for one.
+        if any(o.partition("=")[0].strip() == "steering_lock_deg" for o in args.rig_sim):
+            sim_params = dc_replace(sim_params, steering_lock_rad=table.steering_lock_rad)
     except ValueError as exc:
         raise UsageError(f"--rig-sim: {exc}") from None
     columns = simulate_run_columns(sim_params, voltage, rider, dt, seed)
