@@ -11,19 +11,16 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Literal
 
-from core.controllers import CONTROLLERS
 from core.estimators import ESTIMATORS, OBSERVER_KINDS
 from core.registry import Registry
 from core.rider import RIDERS
 from core.vehicle import VEHICLES
 
 if TYPE_CHECKING:  # the checker sees plain strings; pydantic sees the registries' Literals
-    ControllerKindName = str
     ObserverKindName = str
     RiderKindName = str
     VehicleName = str
 else:
-    ControllerKindName = Literal[CONTROLLERS.names()]
     ObserverKindName = Literal[OBSERVER_KINDS]
     RiderKindName = Literal[RIDERS.names()]
     VehicleName = Literal[VEHICLES.names()]
