@@ -53,6 +53,7 @@ def test_the_code_agrees_with_itself() -> None:
 
 def test_the_status_example_lists_the_same_values() -> None:
     text = API_MD.read_text(encoding="utf-8")
+    text = text[text.index("GET /api/status") :]  # the status example (other examples come first)
     for key, values in (
         ("mode", CODE["`mode`"]),
         ("rig_kind", CODE["`rig_kind`"]),
