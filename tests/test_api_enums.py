@@ -58,7 +58,7 @@ def test_the_status_example_lists_the_same_values() -> None:
         ("rig_kind", CODE["`rig_kind`"]),
         ("drive_state", CODE["`drive_state`"]),
     ):
-        found = re.search(rf'"{key}": "([\w|]+)"', text)
+        found = re.search(rf'"{key}": "(\w+(?:\|\w+)+)"', text)  # the status example
         assert found is not None, key
         assert found.group(1).split("|") == values, key
 
