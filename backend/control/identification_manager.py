@@ -117,7 +117,8 @@ class IdentificationManager:
             c._run(cmd.StartIdentification(plan=plan))
             rec = RunRecord(
                 run_id=plan.run_id,
-                started_at=datetime.now(UTC).isoformat(timespec="seconds"),
+                # to the microsecond: runs started within one second keep their order on reload
+                started_at=datetime.now(UTC).isoformat(timespec="microseconds"),
                 duration_s=plan.duration_s,
                 request=plan.request,
             )
