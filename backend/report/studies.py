@@ -454,11 +454,13 @@ def closed_loop_step(
             update={"paths": settings.paths.model_copy(update={"data_dir": data_dir})}
         )
         console = Console(bound, lockstep=True, with_viewer=False)
+        stepper = console.rig.stepper
+        assert stepper is not None  # a lockstep console is refused without one
         try:
 
             def tick() -> tuple[TelemetrySample, RigSample]:
                 console.heartbeat("report")  # this script is the operator: it holds the lease
-                console.rig.advance()  # type: ignore[attr-defined]
+                stepper.advance()
                 sample = console.runtime.tick()
                 return sample, console.rig.drive.last_sample  # type: ignore[attr-defined]
 
