@@ -304,7 +304,7 @@ class Console:
         except cmd.CommandRefusedError as exc:
             raise ConsoleError(exc.code, str(exc)) from None
 
-    def _event(self, event_kind: str, text: str, /, **data: Any) -> None:
+    def event(self, event_kind: str, text: str, /, **data: Any) -> None:
         """An event of an operation done from the web/CLI side, at the loop's current time."""
         self.events.append(event_kind, text, self.runtime.status.time_s, **data)
 
@@ -331,7 +331,7 @@ class Console:
         except ValueError as exc:
             raise ConsoleError("validation_error", str(exc), 422) from None
         if not before.alive or before.holder != holder:  # a new or returning operator
-            self._event("operator_connect", f"operator {holder} connected", holder=holder)
+            self.event("operator_connect", f"operator {holder} connected", holder=holder)
         return view
 
     def require_operator(self, what: str) -> None:
@@ -389,9 +389,9 @@ class Console:
             changed = name != self.vehicle_name
             self.vehicle_name = name
         if changed:
-            self._event("vehicle", f"vehicle {name} at {speed_m_s:g} m/s", vehicle=name)
+            self.event("vehicle", f"vehicle {name} at {speed_m_s:g} m/s", vehicle=name)
         else:
-            self._event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
+            self.event("speed", f"speed {speed_m_s:g} m/s", speed_m_s=float(speed_m_s))
         return name, float(speed_m_s)
 
     def check_gains(self, gains: pid.PidGains) -> list[complex]:
@@ -464,7 +464,7 @@ class Console:
             self.check_loop(design)
             self._apply_design(design)
             self.controller_kind, self.transparency_gains = kind, new_gains
-        self._event("controller", f"controller {kind}", kind=kind, **new_gains.as_dict())
+        self.event("controller", f"controller {kind}", kind=kind, **new_gains.as_dict())
         return design
 
     def _apply_design(self, design: ControlDesign, **changes: Any) -> None:
@@ -484,7 +484,7 @@ class Console:
             if design.controller_kind == "paper":  # the PID drives: the whole loop must hold
                 self.check_loop(design)
             self._apply_design(design, gains=new)
-        self._event(
+        self.event(
             "gains",
             "gains " + ", ".join(f"{k} = {v:g}" for k, v in changes.items()),
             **{k: float(v) for k, v in changes.items()},
@@ -499,7 +499,7 @@ class Console:
             if replace(config, kind=self.observer_config.kind) == self.observer_config:
                 # only the active kind changes: both observers already run, nothing restarts
                 self._apply_design(replace(current, observer_kind=config.kind), observer=config)
-                self._event("observer", f"observer {config.kind}", **config.as_dict())
+                self.event("observer", f"observer {config.kind}", **config.as_dict())
                 return config
             try:
                 design = self._design(self.parameters, self.gains, config, current.bike.speed_m_s)
@@ -508,7 +508,7 @@ class Console:
             design = replace(design, bike=current.bike, controllers=current.controllers)
             self.check_loop(design)
             self._apply_design(design, observer=config)
-        self._event(
+        self.event(
             "observer",
             f"observer {config.kind} redesigned (settling {config.settling_time_s:g} s)",
             **config.as_dict(),
@@ -524,7 +524,7 @@ class Console:
                 "not_simulated", "the virtual rider exists only on the simulated rig"
             )
         self._run(cmd.SetRider(profile=profile))
-        self._event(
+        self.event(
             "rider",
             f"rider {profile.kind} {profile.torque_nm:g} N m"
             + (" + balancing" if profile.balance else ""),
@@ -595,7 +595,7 @@ class Console:
                 except OSError:
                     log.exception("the previous parameter set could not be put back")
                 raise
-        self._event(
+        self.event(
             "parameters",
             f"parameters J_eq = {params.inertia_kg_m2:.4g}, "
             f"β'_eq = {params.viscous_nm_s_per_rad:.4g}, β_s = {params.coulomb_nm:.4g}",

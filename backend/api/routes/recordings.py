@@ -32,11 +32,8 @@ def recordings(console: ConsoleDep) -> dict[str, Any]:
 def start_recording(console: ConsoleDep, body: sc.RecordingStart | None = None) -> dict[str, Any]:
     """Start recording every telemetry sample to RUN.csv + RUN.json."""
     info = console.recorder.start(name=body.name if body else None)
-    console.events.append(
-        "recording_start",
-        f"recording {info.recording_id} started",
-        console.runtime.status.time_s,
-        recording_id=info.recording_id,
+    console.event(
+        "recording_start", f"recording {info.recording_id} started", recording_id=info.recording_id
     )
     return info.as_dict()
 
@@ -50,10 +47,9 @@ def start_recording(console: ConsoleDep, body: sc.RecordingStart | None = None) 
 def stop_recording(console: ConsoleDep) -> dict[str, Any]:
     """Stop the active recording; every sample up to now is on disk when this returns."""
     info = console.recorder.stop()
-    console.events.append(
+    console.event(
         "recording_stop",
         f"recording {info.recording_id} stopped: {info.rows} rows",
-        console.runtime.status.time_s,
         recording_id=info.recording_id,
     )
     return info.as_dict()
