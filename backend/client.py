@@ -98,10 +98,13 @@ class CountersteerClient:
         self, holder: str = "python-client", period_s: float | None = None
     ) -> Iterator[HeartbeatThread]:
         """Hold the operator lease while the block runs: a heartbeat now (errors raise here),
-        then a daemon thread beats every ``period_s`` (default a quarter of the server's
-        timeout). Leaving the block stops the beats; a RUN left on then stops by the deadman."""
+        then a daemon thread beats every ``period_s`` (default a fifth of the server's
+        timeout, on a fixed cadence). Leaving the block stops the beats; a RUN left on then
+        stops by the deadman."""
         first = self.heartbeat(holder)
-        period = period_s if period_s is not None else float(first["timeout_s"]) / 4.0
+        # five beats per timeout: one late or lost beat (measured: round trips up to 0.7 s on
+        # a loaded 2-core host) leaves the lease alive (bench/results/sim_load.md)
+        period = period_s if period_s is not None else float(first["timeout_s"]) / 5.0
         beats = HeartbeatThread(lambda: self.heartbeat(holder), period, name="operator-lease")
         self._lease = beats.start()
         try:

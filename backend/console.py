@@ -323,11 +323,12 @@ class Console:
     def disarm(self) -> tuple[str, str]:
         return self._mode_command(cmd.Disarm())
 
-    def heartbeat(self, holder: str = "operator") -> LeaseView:
-        """Renew the operator lease (the deadman of RUN and IDENTIFY)."""
+    def heartbeat(self, holder: str = "operator", arrived_ns: int | None = None) -> LeaseView:
+        """Renew the operator lease (the deadman of RUN and IDENTIFY). ``arrived_ns``: when the
+        web server took the request up (its wait until here is measured)."""
         before = self.operator.view()
         try:
-            view = self.operator.beat(holder)
+            view = self.operator.beat(holder, arrived_ns=arrived_ns)
         except ValueError as exc:
             raise ConsoleError("validation_error", str(exc), 422) from None
         if not before.alive or before.holder != holder:  # a new or returning operator

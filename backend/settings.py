@@ -145,6 +145,7 @@ class ObserverSettings(_Section):
         from core.estimators import OBSERVER_KINDS  # read when validated: settings stay light
 
         return _one_of("observer", kind, OBSERVER_KINDS)
+
     settling_time_s: float = Field(0.2, gt=0.0)
     overshoot: float = Field(0.05, gt=0.0, lt=1.0)
     torque_random_walk_nm_per_sqrt_s: float = Field(2.0, gt=0.0)

@@ -118,12 +118,15 @@ def main() -> int:
     ]
     cases: list[tuple[str, dict]] = []
     for fj, fb, fs in itertools.product((0.7, 1.3), (0.7, 1.3), (0.7, 1.3)):
-        cases.append(
-            (f"J×{fj:g} β'×{fb:g} β_s×{fs:g}", {"rig": hs.perturbed_rig(fj, fb, fs)})
-        )
+        cases.append((f"J×{fj:g} β'×{fb:g} β_s×{fs:g}", {"rig": hs.perturbed_rig(fj, fb, fs)}))
     cases.append(("extra delay 1 sample", {"delay_samples": 1}))
-    for k, c, jh in ((500.0, 0.0, 0.0), (500.0, 10.0, 0.05), (100.0, 5.0, 0.025),
-                     (0.0, 10.0, 0.05), (0.0, 0.0, 0.05)):
+    for k, c, jh in (
+        (500.0, 0.0, 0.0),
+        (500.0, 10.0, 0.05),
+        (100.0, 5.0, 0.025),
+        (0.0, 10.0, 0.05),
+        (0.0, 0.0, 0.05),
+    ):
         cases.append((f"hands k={k:g} c={c:g} J={jh:g}", {"hands": ha.Hands(k, c, jh)}))
     for kind in hs.KINDS:
         for name, kw in cases:

@@ -55,6 +55,39 @@ async def dashboards(url: str, viser_port: int, stop_at: float) -> None:
     await asyncio.gather(*tasks, return_exceptions=True)
 
 
+def parse_gap_metrics(text: str, name: str) -> dict[str, dict[str, float]]:
+    """holder -> {le: cumulative count, "max": s} from a /metrics heartbeat histogram."""
+    out: dict[str, dict[str, float]] = {}
+    for line in text.splitlines():
+        for suffix in ("_bucket{", "_max{"):
+            if line.startswith(name + suffix):
+                labels, value = line.split("{", 1)[1].split("} ")
+                holder = labels.split('holder="')[1].split('"')[0]
+                key = labels.split('le="')[1].split('"')[0] if suffix == "_bucket{" else "max"
+                out.setdefault(holder, {})[key] = float(value)
+    return out
+
+
+def gap_rows(name: str, cumulative: dict[str, float]) -> str:
+    les = [k for k in cumulative if k != "max"]
+    total = cumulative[les[-1]] if les else 0
+    over = {lim: total - cumulative.get(lim, total) for lim in ("0.15", "0.25", "0.5", "1")}
+    return (
+        f"| {name} | {total:.0f} | {over['0.15']:.0f} | {over['0.25']:.0f} | "
+        f"{over['0.5']:.0f} | {over['1']:.0f} | {1e3 * cumulative.get('max', 0.0):.0f} |"
+    )
+
+
+def histogram_cumulative(h: dict[str, object]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    c = 0
+    for upper, n in zip(h["le_s"], h["counts"], strict=True):  # type: ignore[call-overload]
+        c += n
+        out["+Inf" if upper is None else f"{upper:g}"] = c
+    out["max"] = float(h["max_s"])  # type: ignore[arg-type]
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
@@ -67,7 +100,14 @@ def main() -> int:
         "deadman runs on the wall clock by design: a frozen server outlasts it",
     )
     ap.add_argument("--results", default=str(RESULTS), help="where to write the table")
+    ap.add_argument(
+        "--dashboards-only", nargs=2, metavar=("URL", "VISER_PORT"), help=argparse.SUPPRESS
+    )
     args = ap.parse_args()
+    if args.dashboards_only:  # the child process of the 5 simulated dashboards
+        url, viser_port = args.dashboards_only
+        asyncio.run(dashboards(url, int(viser_port), time.monotonic() + 10_000))
+        return 0
     if args.operator_timeout is not None:
         os.environ["COUNTERSTEER_SAFETY__OPERATOR_TIMEOUT_S"] = str(args.operator_timeout)
     rows = []
@@ -81,14 +121,14 @@ def main() -> int:
             args=(srv.proc.pid, args.stall_every, args.stall_ms / 1e3, stop, stalls),
             daemon=True,
         )
-        dash_stop = time.monotonic() + 10_000
-        dash = threading.Thread(
-            target=lambda: asyncio.run(dashboards(srv.url, srv.viser_port, dash_stop)),
-            daemon=True,
+        # the 5 dashboards are other processes (as browsers are), not threads beside the lease
+        # thread: in one process their JSON parsing held the GIL the lease's beats needed
+        dash = subprocess.Popen(
+            [sys.executable, __file__, "--dashboards-only", srv.url, str(srv.viser_port)],
+            cwd=ROOT,
         )
         t_all = time.monotonic()
         try:
-            dash.start()
             time.sleep(2.0)
             stall_thread.start()
             api = httpx.Client(
@@ -127,13 +167,28 @@ def main() -> int:
                 )
                 print(rows[-1], flush=True)
             timing = api.get("/api/status").json()["timing"]
+            metrics = api.get("/metrics").text
+            server_gaps = parse_gap_metrics(metrics, "countersteer_operator_heartbeat_gap_seconds")
+            server_waits = parse_gap_metrics(
+                metrics, "countersteer_operator_heartbeat_wait_seconds"
+            )
+            beats = operator._lease
+            client_gaps = (
+                {
+                    "send intervals": beats.send_gaps.as_dict(),
+                    "round trip": beats.round_trips.as_dict(),
+                    "timer wake-up lateness": beats.wake_lateness.as_dict(),
+                }
+                if beats is not None
+                else {}
+            )
             lease.__exit__(None, None, None)
             operator.close()
             api.close()
         finally:
             stop.set()
             stall_thread.join(timeout=5) if stall_thread.is_alive() else None
-            for h in hogs:
+            for h in [*hogs, dash]:
                 h.kill()
                 h.wait()
             os.kill(srv.proc.pid, signal.SIGCONT)
@@ -143,7 +198,8 @@ def main() -> int:
         "# Simulated rig under load and host stalls (bench/bench_sim_load.py)",
         "",
         f"{platform.node()}, {os.cpu_count()} CPUs, load average at the end "
-        f"{os.getloadavg()[0]:.1f}; 2 CPU hogs, 5 dashboards (stream decimation 2 + viser), "
+        f"{os.getloadavg()[0]:.1f}; 2 CPU hogs, 5 dashboards (stream decimation 2 + viser, "
+        "in a process of their own), "
         + (
             f"the server frozen {args.stall_ms:.0f} ms every {args.stall_every:g} s"
             if args.stall_every > 0
@@ -170,6 +226,18 @@ def main() -> int:
         f"{time.monotonic() - t_all:.0f} s; loop: {timing['ticks']} ticks, "
         f"{timing['missed_cycles']} missed cycles (the stalls), lateness p99 "
         f"{1e3 * timing['lateness_p99_s']:.1f} ms, max {1e3 * timing['lateness_max_s']:.0f} ms.",
+    ]
+    lines += [
+        "",
+        "Heartbeat intervals of the operator lease (server: as they arrived, "
+        "`countersteer_operator_heartbeat_gap_seconds` in /metrics; client: the bench's lease "
+        "thread, between the starts of its beats and each beat's round trip):",
+        "",
+        "| where | intervals | > 150 ms | > 250 ms | > 500 ms | > 1 s | max ms |",
+        "|---|---|---|---|---|---|---|",
+        *[gap_rows(f"server arrivals, {h}", g) for h, g in sorted(server_gaps.items())],
+        *[gap_rows(f"server wait loop→lease, {h}", g) for h, g in sorted(server_waits.items())],
+        *[gap_rows(f"client {k}", histogram_cumulative(h)) for k, h in client_gaps.items()],
     ]
     text = "\n".join(lines) + "\n"
     print(text)

@@ -346,7 +346,7 @@ def test_the_python_clients_lease_holds_run_and_lapses_when_released(tmp_path):
                 cs.arm()
             assert getattr(exc.value, "code", None) == "no_operator", (exc.value, cs.status())
             with cs.lease("script") as beats:
-                assert beats.period_s == pytest.approx(1.5 / 4)
+                assert beats.period_s == pytest.approx(1.5 / 5)  # five beats per timeout
                 assert cs.arm()["mode"] == "RUN"
                 t0 = time.monotonic()
                 while time.monotonic() - t0 < 4.0:  # > 2 timeouts: the beats keep it alive
@@ -357,3 +357,57 @@ def test_the_python_clients_lease_holds_run_and_lapses_when_released(tmp_path):
             assert st["fault"]["code"] == "OPERATOR_LOST"
     finally:
         srv.stop()
+
+
+def test_a_heartbeat_dates_from_its_arrival_at_the_web_server():
+    """The guard's stamp (same monotonic clock) dates the lease, not the worker thread's turn:
+    a beat that waited 0.3 s for a thread leaves a lease 0.3 s old, measured as that wait."""
+    import time
+
+    lease = OperatorLease(0.5)
+    arrived = time.monotonic_ns() - 300_000_000
+    lease.beat("dash", arrived_ns=arrived)
+    assert lease.age_ns() >= 300_000_000
+    waits = lease.wait_histograms()["dash"]
+    assert waits["total"] == 1 and waits["max_s"] >= 0.3
+    # an older arrival racing in later never moves the lease back in time
+    lease.beat("dash", arrived_ns=arrived + 100_000_000)
+    lease.beat("other", arrived_ns=arrived)
+    assert lease.view().holder == "dash"
+    assert lease.gap_histograms()["dash"]["counts"][1] == 1  # 0.1 s apart: the (0.05, 0.1] bucket
+
+
+def test_an_injected_clock_ignores_the_web_servers_stamp():
+    now = [5_000_000_000]
+    lease = OperatorLease(0.5, clock_ns=lambda: now[0])
+    lease.beat("dash", arrived_ns=1)  # another clock's reading: meaningless here
+    assert lease.age_ns() == 0
+
+
+def test_heartbeat_gaps_are_counted_per_holder_and_made_up_names_are_capped():
+    from backend.control.operator import GAP_BUCKETS_S, MAX_GAP_HOLDERS
+
+    now = [0]
+    lease = OperatorLease(0.5, clock_ns=lambda: now[0])
+    for gap_ms in (100, 100, 600, 2500):
+        now[0] += gap_ms * 1_000_000
+        lease.beat("dash")
+    g = lease.gap_histograms()["dash"]
+    assert g["total"] == 3 and g["max_s"] == 2.5
+    assert g["counts"][GAP_BUCKETS_S.index(0.1)] == 1  # the first beat has no interval
+    assert g["counts"][GAP_BUCKETS_S.index(0.75)] == 1
+    assert g["counts"][-1] == 1  # beyond 2 s
+    for k in range(3 * MAX_GAP_HOLDERS):
+        lease.beat(f"h{k}")
+        lease.beat(f"h{k}")
+    assert len(lease.gap_histograms()) <= MAX_GAP_HOLDERS
+
+
+def test_metrics_show_the_heartbeat_histograms(console):
+    from backend.api.views import operator_gap_lines
+
+    console.heartbeat("dash")
+    console.heartbeat("dash")
+    lines = operator_gap_lines("x_gap_seconds", "help", console.operator.gap_histograms())
+    assert 'x_gap_seconds_bucket{holder="dash",le="+Inf"} 1' in lines
+    assert 'x_gap_seconds_count{holder="dash"} 1' in lines

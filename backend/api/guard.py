@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import hmac
 import json
+import time
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
@@ -39,6 +40,7 @@ Send = Callable[[Message], Awaitable[None]]
 ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 ESTOP_PATH = "/api/estop"
+ARRIVED_NS_KEY = "countersteer.arrived_ns"  # scope key: time.monotonic_ns() at the guard
 CUSTOM_HEADER = b"x-countersteer-request"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 SECURITY_HEADERS = (
@@ -88,6 +90,8 @@ class RequestGuard:
         if kind not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
+        # when the event loop took the request up (the operator lease measures its own wait)
+        scope[ARRIVED_NS_KEY] = time.monotonic_ns()
         send = _with_security_headers(send) if kind == "http" else send
         headers = _headers(scope)
         try:

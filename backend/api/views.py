@@ -136,6 +136,16 @@ def metrics_text(
     ]
     for event, count in sorted((connections or {}).items()):
         lines.append(f'countersteer_connections_total{{event="{event}"}} {count}')
+    lines += operator_gap_lines(
+        "countersteer_operator_heartbeat_gap_seconds",
+        "Intervals between a holder's heartbeats, as they arrived.",
+        console.operator.gap_histograms(),
+    )
+    lines += operator_gap_lines(
+        "countersteer_operator_heartbeat_wait_seconds",
+        "A heartbeat's wait from the event loop to the lease (worker thread, GIL).",
+        console.operator.wait_histograms(),
+    )
     latest = rt.ring.latest()
     if latest is not None and math.isfinite(latest.rider_torque_nm):
         lines += [
@@ -144,3 +154,18 @@ def metrics_text(
             f"countersteer_rider_torque_nm {latest.rider_torque_nm:.6f}",
         ]
     return "\n".join(lines) + "\n"
+
+
+def operator_gap_lines(name: str, help_text: str, gaps: dict[str, dict[str, Any]]) -> list[str]:
+    """Per holder, a Prometheus histogram of the operator lease's heartbeats (where the
+    deadman's lease comes close to lapsing under load)."""
+    lines = [f"# HELP {name} {help_text}", f"# TYPE {name} histogram"]
+    for holder, g in sorted(gaps.items()):
+        cumulative = 0
+        for upper, count in zip(g["le_s"], g["counts"], strict=True):
+            cumulative += count
+            le = "+Inf" if upper is None else f"{upper:g}"
+            lines.append(f'{name}_bucket{{holder="{holder}",le="{le}"}} {cumulative}')
+        lines.append(f'{name}_count{{holder="{holder}"}} {cumulative}')
+        lines.append(f'{name}_max{{holder="{holder}"}} {g["max_s"]:.6f}')
+    return lines

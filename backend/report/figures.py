@@ -354,16 +354,31 @@ def pid_tracking_figure(d: st.ClosedLoopRun, t: st.ClosedLoopRun | None = None) 
     fig, axes = _figure(3, 8.0)
     ax, ax_e, ax_u = axes[:, 0]
     for name, r, color in runs:
-        ax.plot(r.time_s, RAD_TO_DEG * r.steer_ref_rad, color=color, linewidth=2.5, alpha=0.35,
-                label=f"δ (bike), {name}")
-        ax.plot(r.time_s, RAD_TO_DEG * r.steer_angle_rad, color=color, linestyle="--",
-                label=f"θ_h (encoder), {name}")
+        ax.plot(
+            r.time_s,
+            RAD_TO_DEG * r.steer_ref_rad,
+            color=color,
+            linewidth=2.5,
+            alpha=0.35,
+            label=f"δ (bike), {name}",
+        )
+        ax.plot(
+            r.time_s,
+            RAD_TO_DEG * r.steer_angle_rad,
+            color=color,
+            linestyle="--",
+            label=f"θ_h (encoder), {name}",
+        )
         w = (r.time_s > 0) & (r.time_s <= r.window_s + 1e-9)
         e = r.tracking_error_rad
         swing = float(np.ptp(r.steer_ref_rad[w]))
-        ax_e.plot(r.time_s, 1e3 * e, color=color,
-                  label=f"{name}: RMS {100 * st.rms(e[w]) / swing:.1f} % of δ's swing, "
-                  f"peak {1e3 * float(np.max(np.abs(e[w]))):.1f} mrad")
+        ax_e.plot(
+            r.time_s,
+            1e3 * e,
+            color=color,
+            label=f"{name}: RMS {100 * st.rms(e[w]) / swing:.1f} % of δ's swing, "
+            f"peak {1e3 * float(np.max(np.abs(e[w]))):.1f} mrad",
+        )
         ax_u.plot(r.time_s, r.voltage_v, color=color)
     ax_e.axhline(0.0, color="0.3", linewidth=0.8)
     ax.set_ylabel("steer angle [deg]")
@@ -394,17 +409,27 @@ def bode_figure(h: Any) -> Figure:
     for (kind, speed), resp in h.bode.items():
         ls = "-" if speed == h.speeds[0] else ":"
         bw = h.bandwidth_hz[(kind, speed)]
-        ax_m.semilogx(h.frequency_hz, 20 * np.log10(np.abs(resp)), color=styles[kind],
-                      linestyle=ls, label=f"{kind}, {speed:g} m/s (bandwidth {bw:.2f} Hz)")
-        ax_p.semilogx(h.frequency_hz, np.degrees(np.angle(resp)), color=styles[kind],
-                      linestyle=ls)
+        ax_m.semilogx(
+            h.frequency_hz,
+            20 * np.log10(np.abs(resp)),
+            color=styles[kind],
+            linestyle=ls,
+            label=f"{kind}, {speed:g} m/s (bandwidth {bw:.2f} Hz)",
+        )
+        ax_p.semilogx(h.frequency_hz, np.degrees(np.angle(resp)), color=styles[kind], linestyle=ls)
     for (kind, speed), pts in h.sines.items():
-        ax_m.semilogx(h.sine_hz, 20 * np.log10(np.abs(pts)), "o", color=styles[kind],
-                      label=f"{kind}, {speed:g} m/s: sines on the nonlinear rig")
+        ax_m.semilogx(
+            h.sine_hz,
+            20 * np.log10(np.abs(pts)),
+            "o",
+            color=styles[kind],
+            label=f"{kind}, {speed:g} m/s: sines on the nonlinear rig",
+        )
         ax_p.semilogx(h.sine_hz, np.degrees(np.angle(pts)), "o", color=styles[kind])
     for ax, bound in ((ax_m, 1.0), (ax_p, 10.0)):
-        ax.axhspan(-bound, bound, xmax=np.log10(3.0 / 0.1) / np.log10(100.0), color="tab:green",
-                   alpha=0.1)
+        ax.axhspan(
+            -bound, bound, xmax=np.log10(3.0 / 0.1) / np.log10(100.0), color="tab:green", alpha=0.1
+        )
         ax.axvline(3.0, color="0.5", linewidth=0.8)
     ax_m.set_ylabel("|θ_h/δ| [dB]")
     ax_p.set_ylabel("phase [deg]")
@@ -425,8 +450,14 @@ def robustness_figure(h: Any) -> Figure:
             k = [p.hands.stiffness_nm_per_rad + 8 * p.hands.damping_nm_s_per_rad for p in sel]
             r = [p.stability.rig_radius for p in sel]
             bad = sum(not p.stability.stable for p in sel)
-            ax.scatter(k, r, marker=marker, s=12, alpha=0.6,
-                       label=f"extra delay {d}: {bad}/{len(sel)} unstable")
+            ax.scatter(
+                k,
+                r,
+                marker=marker,
+                s=12,
+                alpha=0.6,
+                label=f"extra delay {d}: {bad}/{len(sel)} unstable",
+            )
         ax.axhline(1.0, color="tab:red", linewidth=1.0)
         ax.set_title(kind)
         ax.set_xlabel("hand stiffness k + 8·c (jitter by damping) [N m/rad]")

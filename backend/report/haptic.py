@@ -264,7 +264,11 @@ def bandwidth_hz(f_hz: np.ndarray, response: np.ndarray) -> float:
 
 
 def chirp_response(
-    settings: Settings, kind: str, speed_m_s: float, f0: float = 0.1, f1: float = 5.0,
+    settings: Settings,
+    kind: str,
+    speed_m_s: float,
+    f0: float = 0.1,
+    f1: float = 5.0,
     duration_s: float = 40.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``θ_h/δ`` from a rider-torque chirp through the linear loop in the time domain
@@ -324,7 +328,12 @@ def robustness_grid(
         )
         hands = ha.Hands(k, c, jh)
         loop, ideal = linear_loop(
-            settings, kind, speed, plant=plant, hands=hands, delay_samples=d,
+            settings,
+            kind,
+            speed,
+            plant=plant,
+            hands=hands,
+            delay_samples=d,
             blocks=blocks[speed],
         )
         out.append(GridPoint(speed, fj, fb, hands, d, ha.loop_stability(loop, ideal)))
@@ -379,8 +388,13 @@ def haptic_study(settings: Settings, speeds: tuple[float, ...] = (20.0, 8.0)) ->
         # the grid's corners (the bench runs the whole grid: bench/results/haptic.md)
         grid={
             k: robustness_grid(
-                settings, k, speeds, stiffness=(0.0, 500.0), damping=(0.0, 10.0),
-                inertia=(0.0, 0.05), factors=(0.7, 1.3),
+                settings,
+                k,
+                speeds,
+                stiffness=(0.0, 500.0),
+                damping=(0.0, 10.0),
+                inertia=(0.0, 0.05),
+                factors=(0.7, 1.3),
             )
             for k in KINDS
         },

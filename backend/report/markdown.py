@@ -575,15 +575,17 @@ def _transparency_section(d: st.ReportData) -> list[str]:
         e = r.tracking_error_rad
         swing = float(np.ptp(r.steer_ref_rad[w]))
         lu = r.metrics["Luenberger"]
-        rows.append([
-            name,
-            f"{1e3 * swing:.1f}",
-            f"{100 * st.rms(e[w]) / swing:.1f} %",
-            f"{1e3 * float(np.max(np.abs(e[w]))):.1f}",
-            f"{lu.settling_s:.2f} s",
-            f"{100 * lu.overshoot:.1f} %",
-            f"{lu.stuck_share:.0%}",
-        ])
+        rows.append(
+            [
+                name,
+                f"{1e3 * swing:.1f}",
+                f"{100 * st.rms(e[w]) / swing:.1f} %",
+                f"{1e3 * float(np.max(np.abs(e[w]))):.1f}",
+                f"{lu.settling_s:.2f} s",
+                f"{100 * lu.overshoot:.1f} %",
+                f"{lu.stuck_share:.0%}",
+            ]
+        )
     bw_rows = [
         [kind, f"{speed:g} m/s", f"{bw:.2f} Hz"] for (kind, speed), bw in h.bandwidth_hz.items()
     ]
@@ -603,8 +605,15 @@ def _transparency_section(d: st.ReportData) -> list[str]:
         f"({t.step_nm:g} N m at {t.speed_m_s:g} m/s), both controllers:",
         "",
         *_table(
-            ["controller", "δ swing [mrad]", "RMS δ−θ_h / swing", "peak [mrad]",
-             "Luenberger settling", "overshoot", "bar stuck"],
+            [
+                "controller",
+                "δ swing [mrad]",
+                "RMS δ−θ_h / swing",
+                "peak [mrad]",
+                "Luenberger settling",
+                "overshoot",
+                "bar stuck",
+            ],
             rows,
             "lrrrrrr",
         ),

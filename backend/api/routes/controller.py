@@ -91,8 +91,7 @@ def controller_dict(console: Console) -> dict[str, Any]:
     return {
         "kind": design.controller_kind,
         "kinds": [
-            {"name": e.name, "label": e.label, "description": e.description}
-            for e in CONTROLLERS
+            {"name": e.name, "label": e.label, "description": e.description} for e in CONTROLLERS
         ],
         **console.transparency_gains.as_dict(),
         "stiffness_v_per_rad": design.bank.transparency.stiffness_v_per_rad,

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from pydantic import Field
 
 from backend.api import schemas as sc
 from backend.api.deps import AUTH, ConsoleDep
+from backend.api.guard import ARRIVED_NS_KEY
 
 router = APIRouter(tags=["commands"])
 
@@ -39,7 +40,13 @@ class OperatorLeaseView(sc.View):
     dependencies=AUTH,
     responses=sc.error_responses(401, 422),
 )
-def heartbeat(console: ConsoleDep, body: HeartbeatBody | None = None) -> dict[str, Any]:
+def heartbeat(
+    console: ConsoleDep, request: Request, body: HeartbeatBody | None = None
+) -> dict[str, Any]:
     """Renew the operator lease: RUN and IDENTIFY need one renewed within
-    ``timeout_s`` (default 0.5 s; beat every ``timeout_s / 4``)."""
-    return console.heartbeat(body.holder if body else "operator").as_dict()
+    ``timeout_s`` (default 0.5 s; beat every ``timeout_s / 5``)."""
+    arrived = request.scope.get(ARRIVED_NS_KEY)
+    return console.heartbeat(
+        body.holder if body else "operator",
+        arrived_ns=arrived if isinstance(arrived, int) else None,
+    ).as_dict()
