@@ -18,6 +18,11 @@ const $ = (id) => document.getElementById(id);
 const DECIMATION = 2;
 const BACKFILL_MAX_S = 60; // on load, the plots start with the last window (up to this much)
 
+// /?view=3d: the 3D view in a window of its own, still with the status bar and the e-stop (and
+// so holding the operator lease while visible: a bare viser tab has neither)
+export const LAYOUT_3D = new URLSearchParams(location.search).get("view") === "3d";
+if (LAYOUT_3D) document.body.classList.add("layout-3d");
+
 const plots = new LivePlots($("plots"), { windowS: Number($("window").value) });
 const panels = {
   speed: new SpeedPanel($("panel-speed")),
@@ -26,7 +31,7 @@ const panels = {
   gains: new GainsPanel($("panel-gains")),
   observer: new ObserverPanel($("panel-observer")),
   parameters: new ParametersPanel($("panel-parameters")),
-  viewer: new ViewerPanel($("panel-viewer")),
+  viewer: new ViewerPanel($("panel-viewer"), { ownWindow: LAYOUT_3D }),
 };
 panels.recordings = new RecordingsPanel($("panel-recordings"), { onOpen: (name, samples) => openReplay(name, samples) });
 panels.identification = new IdentificationPanel($("panel-identification"), {

@@ -59,6 +59,7 @@ export class OperatorHeartbeat {
     this.maxGapMs = m.maxGapMs;
     this.periodMs = m.periodMs;
     this.lease = m.ok ? m.data : null;
+    if (!m.ok) this.lastFailure = { status: m.status, data: m.data }; // for the curious
     if (getToken() !== this.token || m.hold !== this.visible()) this.sync();
     this.render(m.ok);
   }

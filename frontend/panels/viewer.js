@@ -43,8 +43,9 @@ export function softwareRendering() {
 }
 
 export class ViewerPanel {
-  constructor(root) {
+  constructor(root, { ownWindow = false } = {}) {
     this.root = root;
+    this.ownWindow = ownWindow; // this page is the 3D view's own window (/?view=3d)
     this.url = null;
     this.frame = document.getElementById("viser-frame");
     this.note = document.getElementById("viser-note");
@@ -52,7 +53,7 @@ export class ViewerPanel {
     this.link = document.getElementById("viser-open");
     const pref = localStorage.getItem(SHOW_KEY);
     this.software = softwareRendering();
-    this.toggle.checked = pref ? pref === "on" : !this.software;
+    this.toggle.checked = ownWindow || (pref ? pref === "on" : !this.software);
     this.toggle.addEventListener("change", () => {
       localStorage.setItem(SHOW_KEY, this.toggle.checked ? "on" : "off");
       this.render();
@@ -81,8 +82,10 @@ export class ViewerPanel {
 
   render() {
     const show = this.toggle.checked && this.url;
-    this.link.hidden = !this.url;
-    if (this.url) this.link.href = this.url;
+    // "its own window" is this page in its 3D layout, never a bare viser tab: that one has no
+    // e-stop and holds no operator lease (docs/dashboard.md "Operator lease")
+    this.link.hidden = !this.url || this.ownWindow;
+    this.link.href = `${location.pathname}?view=3d`;
     if (show) {
       if (this.frame.getAttribute("src") !== this.url) this.frame.src = this.url;
       this.frame.hidden = false;

@@ -236,7 +236,8 @@ def test_viser_view_connects_and_the_estop_key_works_with_focus_in_it(
     # on the other loopback name: another site, so viser's WebGL gets a process of its own
     expected = status["viser_url"].replace("127.0.0.1", "localhost").rstrip("/")
     assert frame.get_attribute("src") == expected
-    assert page.locator("#viser-open").get_attribute("href") == expected
+    # "its own window" is the dashboard in its 3D layout (status bar, e-stop, lease), not viser
+    assert (page.locator("#viser-open").get_attribute("href") or "").endswith("/?view=3d")
     inner = page.frame_locator("#viser-frame")
     expect(inner.locator("canvas").first).to_be_visible(timeout=15000)
     deadline = time.monotonic() + 15
