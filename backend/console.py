@@ -159,6 +159,9 @@ class Console:
         self.viewer: Any = None
         self.viser_port: int | None = None
         self._with_viewer = with_viewer
+        from backend.viewer.replay import ViewerReplay
+
+        self.viewer_replay = ViewerReplay()  # a recording in the 3D view (the scrubber's)
         self.lockstep = lockstep
 
     # ------------------------------------------------------------------ life cycle
@@ -172,6 +175,7 @@ class Console:
             # the configured vehicle's shape (a vehicle switched later keeps the first drawing)
             self.viewer = BikeViewer(
                 latest=self.runtime.ring.latest,
+                replay=self.viewer_replay.frame,
                 geometry=BikeGeometry.of_vehicle(
                     self.vehicle_name, self.vehicle_params(self.vehicle_name)
                 ),
@@ -334,6 +338,18 @@ class Console:
         if not before.alive or before.holder != holder:  # a new or returning operator
             self.event("operator_connect", f"operator {holder} connected", holder=holder)
         return view
+
+    def show_recording_in_viewer(self, recording_id: str, time_s: float) -> dict[str, Any]:
+        """The 3D view draws ``recording_id``'s row at ``time_s`` instead of the live
+        telemetry (until :meth:`close_viewer_replay`); the viewer's publisher draws it."""
+        if self.viewer is None:
+            raise ConsoleError("viewer_off", "the 3D view is not running (--no-viewer?)")
+        info = self.recorder.get(recording_id)
+        return self.viewer_replay.show(recording_id, info.csv_path, time_s).as_dict()
+
+    def close_viewer_replay(self) -> None:
+        """The 3D view back to the live telemetry."""
+        self.viewer_replay.close()
 
     def require_operator(self, what: str) -> None:
         """Refuse before side effects when no operator is live (the loop checks again)."""

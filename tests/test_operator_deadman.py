@@ -275,13 +275,19 @@ def test_the_threaded_loop_stops_a_lapsed_lease_by_itself(tmp_path):
         c.heartbeat("test")
         assert c.arm()[1] == "RUN"
         head = c.runtime.ring.head_seq
-        clock.ns += 500_000_001  # the lease lapses now: nothing else happens on the web side
-        for _ in range(2000):
+        # the lease's clock runs on with no heartbeat: nothing else happens on the web side.
+        # It runs in steps under a period (one jump of 0.5 s would be a host stall of the
+        # loop, which the deadman does not count against the operator: OperatorLease.judge)
+        beat_ns = clock.ns
+        for _ in range(4000):
             if c.runtime.status.mode is Mode.FAULT:
                 tripped.set()
                 break
-            tripped.wait(0.01)
+            clock.ns += 2_000_000
+            tripped.wait(0.002)
         assert tripped.is_set(), c.runtime.status
+        # after the timeout, and at most one timeout of stall credit later (a loaded host)
+        assert 0.5e9 < clock.ns - beat_ns <= 1.0e9 + 0.1e9
         assert c.runtime.status.fault.code == "OPERATOR_LOST"
         samples = c.runtime.ring.read_since(head, 10000).samples
         first = next(i for i, s in enumerate(samples) if s.mode == "FAULT")
@@ -411,3 +417,57 @@ def test_metrics_show_the_heartbeat_histograms(console):
     lines = operator_gap_lines("x_gap_seconds", "help", console.operator.gap_histograms())
     assert 'x_gap_seconds_bucket{holder="dash",le="+Inf"} 1' in lines
     assert 'x_gap_seconds_count{holder="dash"} 1' in lines
+
+
+MS = 1_000_000
+PERIOD = 10 * MS
+
+
+def judged(lease: OperatorLease, now: list[int], ticks: int) -> list[bool]:
+    out = []
+    for _ in range(ticks):
+        now[0] += PERIOD
+        out.append(lease.judge(PERIOD))
+    return out
+
+
+def test_a_running_loop_without_beats_trips_after_exactly_the_timeout():
+    now = [0]
+    lease = OperatorLease(0.5, clock_ns=lambda: now[0])
+    lease.beat("dash")
+    verdicts = judged(lease, now, 60)
+    assert verdicts.index(False) == 50  # age 510 ms at the 51st tick: the first above 0.5 s
+    assert lease.stall_credit_s == 0.0
+
+
+def test_a_host_stall_of_the_loop_itself_is_not_counted_against_the_operator():
+    """The loop held 0.5 s (the whole process starved): the beats that arrived meanwhile
+    wait in the socket. The first tick after the stall must not trip; without beats the
+    deadman trips 0.5 s of running loop later, and the credit never exceeds one timeout."""
+    now = [0]
+    lease = OperatorLease(0.5, clock_ns=lambda: now[0])
+    lease.beat("dash")
+    judged(lease, now, 5)  # 50 ms
+    now[0] += 490 * MS  # the stall: the next tick 490 ms after the previous one
+    assert lease.judge(PERIOD)  # 540 ms old, 480 ms of it beyond the period: a stall
+    assert lease.stall_credit_s == pytest.approx(0.48)
+    lease.beat("dash")  # the queued beat taken up: the credit starts again
+    assert lease.judge(PERIOD) and lease.stall_credit_s == 0.0
+    # no more beats: 0.5 s of running loop, then the stop
+    verdicts = judged(lease, now, 60)
+    assert verdicts.index(False) == 50
+    # stall after stall with nobody beating: the credit is capped at one timeout
+    lease2_now = [0]
+    lease2 = OperatorLease(0.5, clock_ns=lambda: lease2_now[0])
+    lease2.beat("dash")
+    alive = True
+    t_lost = None
+    for _ in range(100):
+        lease2_now[0] += 300 * MS  # a tick every 300 ms: the loop mostly stalled
+        alive = lease2.judge(PERIOD)
+        if not alive:
+            t_lost = lease2_now[0]
+            break
+    assert not alive and t_lost is not None
+    assert lease2.stall_credit_s == 0.5
+    assert t_lost <= 1_000 * MS + 300 * MS  # at most one timeout past the plain deadman

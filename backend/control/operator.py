@@ -80,6 +80,9 @@ class OperatorLease:
         self._heartbeats = 0
         # per holder: its last beat and the histogram of the intervals between its beats, as
         # the server saw them arrive (the web side's own lock: the loop never takes it)
+        self._prev_judged_ns: int | None = None  # the loop's judgement (judge), its thread only
+        self._credit_since_ns: int | None = None
+        self._stall_credit_ns = 0
         self._gaps_lock = threading.Lock()
         self._holder_last_ns: dict[str, int] = {}
         self._gaps: dict[str, GapHistogram] = {}
@@ -124,6 +127,33 @@ class OperatorLease:
         the lease being renewed (worker threads, the GIL)."""
         with self._gaps_lock:
             return {h: g.as_dict() for h, g in self._waits.items()}
+
+    def judge(self, period_ns: int) -> bool:
+        """The control loop's judgement, once per tick (the loop thread only): is the lease
+        alive? Time in which the loop itself could not run (a host stall: the gap since its
+        previous judgement beyond one period) is not counted against the operator, since no
+        heartbeat could be taken up in it either; that credit restarts with every new beat
+        and is capped at one timeout. So a starved web server beside a running loop still
+        stops the motor after ``timeout_s``; a stalled host, at most one timeout later
+        (measured: the whole server process held 0.6 s on a loaded 2-core host)."""
+        now = self.clock_ns()
+        prev, self._prev_judged_ns = self._prev_judged_ns, now
+        last = self._last
+        if last is None:
+            return False
+        if last[0] != self._credit_since_ns:  # a new beat: what stalled before it is moot
+            self._credit_since_ns = last[0]
+            self._stall_credit_ns = 0
+        if prev is not None and now - prev > 2 * period_ns:
+            stalled = now - max(prev, last[0]) - period_ns
+            if stalled > 0:
+                self._stall_credit_ns = min(self._timeout_ns, self._stall_credit_ns + stalled)
+        return now - last[0] - self._stall_credit_ns <= self._timeout_ns
+
+    @property
+    def stall_credit_s(self) -> float:
+        """Host-stall time the loop's last judgement did not count (see :meth:`judge`)."""
+        return self._stall_credit_ns / 1e9
 
     def age_ns(self, now_ns: int | None = None) -> int | None:
         last = self._last

@@ -85,6 +85,7 @@ class ControlRuntime:
         self.rig = rig
         self.rate_hz = settings.loop.rate_hz
         self.dt = 1.0 / self.rate_hz
+        self._period_ns = round(self.dt * 1e9)  # the deadman tells a host stall from a tick
         if abs(design.dt - self.dt) > 1e-12:
             raise ValueError(f"design dt {design.dt} does not match the loop period {self.dt}")
         self._design = design
@@ -363,8 +364,9 @@ class ControlRuntime:
     def _check_operator(self, t: float) -> None:
         """Deadman: RUN and IDENTIFY stop by the loop's own judgement when the operator's
         heartbeats stop (IDLE, FAULT and ESTOP need nobody). The motor goes to zero this tick.
-        A lease that lapses, in any mode, is an ``operator_lost`` event."""
-        alive = self.operator.alive()
+        A lease that lapses, in any mode, is an ``operator_lost`` event. A host stall of the
+        loop itself is not counted against the operator (``OperatorLease.judge``)."""
+        alive = self.operator.judge(self._period_ns)
         if alive != self._operator_alive:
             self._operator_alive = alive
             if not alive:
@@ -380,6 +382,8 @@ class ControlRuntime:
             return
         age = self.operator.age_ns()
         since = "never" if age is None else f"for {age / 1e9:.3f} s"
+        if self.operator.stall_credit_s > 0:
+            since += f", {self.operator.stall_credit_s:.3f} s of it a host stall"
         self._latch(
             FaultCode.OPERATOR_LOST,
             f"no operator heartbeat {since} (limit {self.operator.timeout_s:g} s)",

@@ -29,6 +29,7 @@ from backend.viewer.geometry import (
     BikePose,
     bike_pose,
 )
+from backend.viewer.replay import ReplayFrame
 from core.sharp import SharpParams
 
 log = logging.getLogger(__name__)
@@ -75,12 +76,16 @@ class BikeViewer:
         rate_hz: float = PUBLISH_RATE_HZ,
         clock_ns: Callable[[], int] = time.perf_counter_ns,
         sleep_s: Callable[[float], None] = time.sleep,
+        replay: Callable[[], ReplayFrame | None] | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= 120.0):
             raise ValueError(f"rate_hz must lie in (0, 120], got {rate_hz!r}")
         if geometry is not None and sharp_params is not None:
             raise ValueError("give either geometry or sharp_params, not both")
         self._latest = latest
+        self._replay = replay  # a recording's frame shown instead of the live telemetry
+        self._replay_drawn: ReplayFrame | None = None
+        self._drawn: tuple[TelemetrySample, str] | None = None  # the last frame: sample, label
         if geometry is None:
             geometry = BikeGeometry.from_sharp(
                 sharp_params if sharp_params is not None else load_sharp_params()
@@ -293,12 +298,25 @@ class BikeViewer:
     def _publish_tick(self, _deadline_ns: int, _lateness_ns: int) -> None:
         self.publish_once()
 
+    def drawn(self) -> tuple[TelemetrySample, str] | None:
+        """The sample and the label of the last frame published (any thread)."""
+        return self._drawn
+
     def publish_once(self) -> bool:
         """One wake-up of the publisher: draw the newest sample if it is new; True if drawn.
+        While a recording is replayed (``replay`` gives a frame) its frame is drawn instead,
+        once per new frame; when the replay closes, the live sample is drawn again at once.
 
         The publisher thread calls this at absolute deadlines (``PeriodicThread``); a stall
         skips deadlines instead of bursting. Only one thread may call it at a time.
         """
+        frame = self._replay() if self._replay is not None else None
+        if frame is not None:
+            return self._publish_replay(frame)
+        if self._replay_drawn is not None:  # the replay closed: back to live, drawn anew
+            self._replay_drawn = None
+            with self._lock:
+                self._last_seq = None
         try:
             sample = self._latest()
         except Exception:  # a broken source must not kill the view: count, log once, go on
@@ -315,12 +333,30 @@ class BikeViewer:
                 self._label.text = "STALE: no new telemetry"
                 self._stale_shown = True
             return False
-        self._apply(self._pose_of(sample), readout_text(sample))
+        text = readout_text(sample)
+        self._apply(self._pose_of(sample), text)
+        self._drawn = (sample, text)
         self._last_new_ns = now_ns
         self._stale_shown = False
         with self._lock:
             self._published += 1
             self._last_seq = sample.seq
+        return True
+
+    def _publish_replay(self, frame: ReplayFrame) -> bool:
+        if frame is self._replay_drawn:
+            with self._lock:
+                self._skipped += 1
+            return False
+        text = f"{frame.label}\n{readout_text(frame.sample)}"
+        self._apply(self._pose_of(frame.sample), text)
+        self._replay_drawn = frame
+        self._drawn = (frame.sample, text)
+        self._last_new_ns = self._clock_ns()  # not stale: the recording is what is shown
+        self._stale_shown = False
+        with self._lock:
+            self._published += 1
+            self._last_seq = frame.sample.seq
         return True
 
     def _pose_of(self, s: TelemetrySample) -> BikePose:

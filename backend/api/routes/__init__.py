@@ -13,6 +13,7 @@ from backend.api.routes import (
     sim,
     system,
     telemetry,
+    viewer,
 )
 
 ROUTERS = (
@@ -28,6 +29,7 @@ ROUTERS = (
     recordings.router,
     events.router,
     kinds.router,
+    viewer.router,
 )
 
 __all__ = ["ROUTERS"]
