@@ -1,7 +1,7 @@
 // Countersteer operator dashboard: wires the stream, the status bar, the plots and the panels.
 // Plain ES modules, no framework, no bundler; uPlot is served from /vendor/uplot/.
 
-import { get, getToken, setToken } from "./api.js";
+import { get, getToken, request, setToken } from "./api.js";
 import { LivePlots } from "./plots.js";
 import { GainsPanel } from "./panels/gains.js";
 import { IdentificationPanel } from "./panels/identification.js";
@@ -90,7 +90,38 @@ $("pause").addEventListener("click", () => {
 });
 $("window").addEventListener("change", () => plots.setWindow(Number($("window").value)));
 
-// ---- a recording in the same plots, with a scrubber
+// ---- a recording in the same plots and the 3D view, with a scrubber
+// The 3D view draws the recording's row at the scrubber's time (PUT /api/viewer/replay; the
+// viewer's publisher draws it): one request in flight, the newest time wins, so a fast drag
+// costs one request per round trip.
+const viewerReplay = {
+  name: null,
+  inFlight: false,
+  pending: null,
+  shown: null, // the server's last answer: the row the 3D view draws
+  show(t) {
+    if (!this.name || !panels.viewer.url) return;
+    this.pending = t;
+    if (!this.inFlight) this.send();
+  },
+  async send() {
+    const t = this.pending;
+    this.pending = null;
+    this.inFlight = true;
+    const res = await request("PUT", "/api/viewer/replay", { recording_id: this.name, time_s: t });
+    this.inFlight = false;
+    if (res.ok) this.shown = res.data;
+    else toast(`3D view: ${res.data?.message || `HTTP ${res.status}`}`, "error");
+    if (this.pending !== null && this.name) this.send();
+  },
+  close() {
+    this.name = null;
+    this.pending = null;
+    this.shown = null;
+    return request("DELETE", "/api/viewer/replay");
+  },
+};
+
 function openReplay(name, samples) {
   const { tMin, tMax } = plots.showRecording(name, samples);
   const scrub = $("scrub");
@@ -102,13 +133,17 @@ function openReplay(name, samples) {
   $("replay-time").textContent = `t = ${tMax.toFixed(2)} s`;
   $("replay").hidden = false;
   $("plots").classList.add("replaying");
+  viewerReplay.name = name;
+  viewerReplay.show(tMax);
 }
 $("scrub").addEventListener("input", () => {
   const t = Number($("scrub").value);
   plots.scrub(t);
   $("replay-time").textContent = `t = ${t.toFixed(2)} s`;
+  viewerReplay.show(t);
 });
 $("replay-live").addEventListener("click", () => {
+  viewerReplay.close();
   plots.backToLive();
   $("replay").hidden = true;
   $("plots").classList.remove("replaying");
@@ -151,7 +186,7 @@ async function backfill() {
 
 // For the browser tests and for the curious: the live objects, read-only use.
 const operator = new OperatorHeartbeat();
-window.countersteer = { stream, plots, panels, statusBar, operator, backfilled: null };
+window.countersteer = { stream, plots, panels, statusBar, operator, viewerReplay, backfilled: null };
 
 operator.start(); // the deadman's lease: RUN and IDENTIFY need this page open and visible
 

@@ -46,9 +46,7 @@ def test_estop_shows_at_once_and_the_samples_confirm_it(page: Page, api: httpx.C
 def test_estop_shows_at_once_with_the_3d_view_shown(page_3d: Page, api: httpx.Client) -> None:
     page = page_3d
     expect(page.locator("#viser-frame")).to_be_visible(timeout=5000)
-    expect(page.frame_locator("#viser-frame").locator("canvas").first).to_be_visible(
-        timeout=15000
-    )
+    expect(page.frame_locator("#viser-frame").locator("canvas").first).to_be_visible(timeout=15000)
     shown, confirmed = measure_estop(page, api, PRESSES)
     print(f"3D shown: e-stop shown ms {shown}; confirmed ms {confirmed}")
     page.uncheck("#viser-show")  # the teardown's full-page screenshot, without software WebGL
@@ -105,6 +103,7 @@ def test_bike_plot_any_field_one_time_axis_and_backfill(page: Page, api: httpx.C
 def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Client) -> None:
     rec = api.post("/api/recordings/start", json={"name": "replay-test"}).json()
     page.wait_for_timeout(1500)
+    rec_end = api.get("/api/status").json()["seq"]
     api.post("/api/recordings/stop")
     page.click("summary:has-text('Recordings')")
     row = page.locator(f"#rec-list tr[data-recording='{rec['recording_id']}']")
@@ -113,6 +112,10 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
     expect(page.locator("#replay")).to_be_visible(timeout=10000)  # fetch + parse the CSV
     expect(page.locator("#replay-name")).to_contain_text(rec["recording_id"])
     x_max = page.evaluate(f"{JS}.plots.charts[0].chart.scales.x.max")
+    # the 3D view shows the recording too: its last row, drawn by the viewer's publisher
+    shown = _wait_viewer(api, lambda v: v["replay"] and v["last_seq"] == v["replay"]["seq"])
+    assert shown["replay"]["recording_id"] == rec["recording_id"]
+    assert shown["replay"]["row"] == shown["replay"]["rows"] - 1
     lo = float(page.locator("#scrub").get_attribute("min"))
     mid = (lo + x_max) / 2
     page.evaluate(
@@ -122,6 +125,16 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
     )
     after = page.evaluate(f"{JS}.plots.charts[0].chart.scales.x.max")
     assert after == pytest.approx(mid, abs=0.02)
+    # the 3D view follows the scrubber: the recording's last row at or before it (100 Hz rows)
+    shown = _wait_viewer(
+        api,
+        lambda v: (
+            v["replay"]
+            and v["replay"]["time_s"] <= mid < v["replay"]["time_s"] + 0.0105
+            and v["last_seq"] == v["replay"]["seq"]
+        ),
+    )
+    assert shown["replay"]["sample"]["time_s"] == shown["replay"]["time_s"]
     # the recording's own samples are shown, not the live ones
     t = page.evaluate(f"{JS}.plots.data.t")
     assert t[0] == pytest.approx(lo, abs=1e-6) and t[-1] <= x_max + 1e-6
@@ -129,6 +142,19 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
     _shot(page, "recording_replay")
     page.click("#replay-live")
     expect(page.locator("#replay")).to_be_hidden()
+    # and the 3D view is live again: newer samples than any in the recording are drawn
+    live = _wait_viewer(api, lambda v: v["replay"] is None and (v["last_seq"] or 0) > rec_end)
+    assert live["replay"] is None
+
+
+def _wait_viewer(api: httpx.Client, cond, timeout_s: float = 10.0) -> dict:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    v = api.get("/api/viewer").json()
+    while not cond(v):
+        assert time.monotonic() < deadline, v
+        time.sleep(0.05)
+        v = api.get("/api/viewer").json()
+    return v
 
 
 def test_reset_bike_button_recovers_a_fall(page: Page, api: httpx.Client) -> None:

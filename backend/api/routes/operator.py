@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request
 from pydantic import Field
 
 from backend.api import schemas as sc
-from backend.api.deps import AUTH, ConsoleDep
+from backend.api.deps import get_console, require_token
 from backend.api.guard import ARRIVED_NS_KEY
 
 router = APIRouter(tags=["commands"])
@@ -37,14 +37,16 @@ class OperatorLeaseView(sc.View):
 @router.post(
     "/api/operator/heartbeat",
     response_model=OperatorLeaseView,
-    dependencies=AUTH,
     responses=sc.error_responses(401, 422),
 )
-def heartbeat(
-    console: ConsoleDep, request: Request, body: HeartbeatBody | None = None
-) -> dict[str, Any]:
+async def heartbeat(request: Request, body: HeartbeatBody | None = None) -> dict[str, Any]:
     """Renew the operator lease: RUN and IDENTIFY need one renewed within
     ``timeout_s`` (default 0.5 s; beat every ``timeout_s / 5``)."""
+    # On the event loop itself, its dependencies called inline: a sync route (or dependency)
+    # waits for a worker thread and the GIL first, measured up to 0.4 s on a loaded host
+    # while the lease lapsed (bench/results/sim_load_deadman.md). Nothing here blocks.
+    require_token(request)
+    console = get_console(request)
     arrived = request.scope.get(ARRIVED_NS_KEY)
     return console.heartbeat(
         body.holder if body else "operator",
