@@ -323,7 +323,7 @@ def test_a_failing_source_does_not_kill_the_publisher() -> None:
         calls["n"] += 1
         if calls["n"] % 2:
             raise RuntimeError("ring not ready")
-        return make_sample(calls["n"])
+        return make_sample(calls["n"], roll_rad=0.001 * calls["n"])  # a new picture each time
 
     v = BikeViewer(flaky, rate_hz=100.0)
     v.start("127.0.0.1", free_port())
@@ -384,9 +384,9 @@ class SteppedTime:
 def test_publishes_at_most_the_rate_and_each_frame_in_one_atomic_block() -> None:
     seq = {"n": 0}
 
-    def fresh() -> TelemetrySample:  # a new sample at every call: never a reason to skip
+    def fresh() -> TelemetrySample:  # a new picture at every call: never a reason to skip
         seq["n"] += 1
-        return make_sample(seq["n"])
+        return make_sample(seq["n"], roll_rad=0.001 * seq["n"])
 
     clock = SteppedTime(until_s=1.0)
     v = BikeViewer(fresh, rate_hz=30.0, clock_ns=clock.clock_ns, sleep_s=clock.sleep)
@@ -428,3 +428,19 @@ def test_a_bar_past_90_degrees_does_not_look_like_a_straight_one(angle_deg: floa
     wound = quat_to_matrix(pose(steer_angle_rad=math.radians(angle_deg)).bar_wxyz) @ tip
     assert straight[0] > 0.1  # forward at 0°
     assert wound[0] < 0.0  # beyond ±90° it points backwards: visibly turned round
+
+
+def test_a_new_sample_that_looks_the_same_is_not_sent_again(viewer) -> None:
+    """A bike at rest: new seqs, the same picture. Re-sending it would make every browser render
+    a frame (software WebGL: the CPU the dashboard's e-stop feedback needs)."""
+    v, source, _port = viewer
+    source.sample = make_sample(1, roll_rad=0.1, rider_torque_nm=2.0)
+    assert wait_until(lambda: v.stats().last_seq == 1)
+    published = v.stats().frames_published
+    for seq in range(2, 12):  # tiny differences below what the label or the pose can show
+        source.sample = make_sample(seq, roll_rad=0.1 + 1e-7 * seq, rider_torque_nm=2.0)
+        assert wait_until(lambda seq=seq: v.stats().last_seq == seq)
+    assert v.stats().frames_published == published
+    source.sample = make_sample(12, roll_rad=0.2, rider_torque_nm=2.0)  # a visible change
+    assert wait_until(lambda: v.stats().last_seq == 12)
+    assert v.stats().frames_published == published + 1

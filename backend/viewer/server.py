@@ -86,6 +86,7 @@ class BikeViewer:
         self._replay = replay  # a recording's frame shown instead of the live telemetry
         self._replay_drawn: ReplayFrame | None = None
         self._drawn: tuple[TelemetrySample, str] | None = None  # the last frame: sample, label
+        self._picture: tuple[BikePose, str] | None = None  # what the scene shows (live)
         if geometry is None:
             geometry = BikeGeometry.from_sharp(
                 sharp_params if sharp_params is not None else load_sharp_params()
@@ -303,7 +304,9 @@ class BikeViewer:
         return self._drawn
 
     def publish_once(self) -> bool:
-        """One wake-up of the publisher: draw the newest sample if it is new; True if drawn.
+        """One wake-up of the publisher: draw the newest sample if it is new and looks
+        different from what the scene shows (a new seq of a bike at rest is not sent again:
+        ``last_seq`` moves, ``frames_skipped`` counts it); True if drawn.
         While a recording is replayed (``replay`` gives a frame) its frame is drawn instead,
         once per new frame; when the replay closes, the live sample is drawn again at once.
 
@@ -334,7 +337,19 @@ class BikeViewer:
                 self._stale_shown = True
             return False
         text = readout_text(sample)
-        self._apply(self._pose_of(sample), text)
+        pose = self._pose_of(sample)
+        if self._same_picture(pose, text):
+            # a new sample that looks the same (a bike at rest): sending it would only make
+            # every browser render a frame (software WebGL: CPU the dashboard's e-stop needs)
+            self._drawn = (sample, text)
+            self._last_new_ns = now_ns
+            self._stale_shown = False
+            with self._lock:
+                self._skipped += 1
+                self._last_seq = sample.seq
+            return False
+        self._apply(pose, text)
+        self._picture = (pose, text)
         self._drawn = (sample, text)
         self._last_new_ns = now_ns
         self._stale_shown = False
@@ -342,6 +357,27 @@ class BikeViewer:
             self._published += 1
             self._last_seq = sample.seq
         return True
+
+    def _same_picture(self, pose: BikePose, text: str) -> bool:
+        """The scene already shows this (angles within 1e-4 rad, the same label)."""
+        if self._picture is None or self._stale_shown:
+            return False
+        old, old_text = self._picture
+        return (
+            text == old_text
+            and pose.torque_arrow_visible == old.torque_arrow_visible
+            and all(
+                np.allclose(getattr(pose, name), getattr(old, name), rtol=0.0, atol=1e-4)
+                for name in (
+                    "bike_wxyz",
+                    "rear_wxyz",
+                    "front_wxyz",
+                    "bar_wxyz",
+                    "ghost_wxyz",
+                    "torque_arrow_m",
+                )
+            )
+        )
 
     def _publish_replay(self, frame: ReplayFrame) -> bool:
         if frame is self._replay_drawn:
@@ -351,6 +387,7 @@ class BikeViewer:
         text = f"{frame.label}\n{readout_text(frame.sample)}"
         self._apply(self._pose_of(frame.sample), text)
         self._replay_drawn = frame
+        self._picture = None  # the live view redraws in full after the replay
         self._drawn = (frame.sample, text)
         self._last_new_ns = self._clock_ns()  # not stale: the recording is what is shown
         self._stale_shown = False

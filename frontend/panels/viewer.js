@@ -29,6 +29,23 @@ export function crossSiteUrl(url, pageHost = location.hostname) {
   }
 }
 
+// Under software WebGL the view renders at half the pixel ratio (viser's fixedDpr: a quarter of
+// the pixels to rasterize on the CPU), and viser's adaptive resolution is off: every frame it
+// draws is CPU time (and GPU-process time, which the dashboard's own frames wait for) that the
+// e-stop's feedback needs (bench/results/dashboard.md).
+export const SOFTWARE_DPR = 0.5;
+
+export function viewUrl(url, software) {
+  if (!software) return url;
+  try {
+    const u = new URL(url);
+    u.searchParams.set("fixedDpr", String(SOFTWARE_DPR));
+    return u.toString();
+  } catch {
+    return url;
+  }
+}
+
 export function softwareRendering() {
   try {
     const gl = document.createElement("canvas").getContext("webgl");
@@ -74,7 +91,7 @@ export class ViewerPanel {
   }
 
   update(status) {
-    const url = status.viser_url ? crossSiteUrl(status.viser_url) : null;
+    const url = status.viser_url ? viewUrl(crossSiteUrl(status.viser_url), this.software) : null;
     if (url === this.url) return;
     this.url = url;
     this.render();

@@ -235,7 +235,9 @@ def test_viser_view_connects_and_the_estop_key_works_with_focus_in_it(
     expect(frame).to_be_visible(timeout=5000)
     # on the other loopback name: another site, so viser's WebGL gets a process of its own
     expected = status["viser_url"].replace("127.0.0.1", "localhost").rstrip("/")
-    assert frame.get_attribute("src") == expected
+    # software WebGL (headless): half the pixel ratio, a quarter of the pixels to rasterize
+    software = page.evaluate(f"{JS}.panels.viewer.software")
+    assert frame.get_attribute("src") == (expected + "/?fixedDpr=0.5" if software else expected)
     # "its own window" is the dashboard in its 3D layout (status bar, e-stop, lease), not viser
     assert (page.locator("#viser-open").get_attribute("href") or "").endswith("/?view=3d")
     inner = page.frame_locator("#viser-frame")
