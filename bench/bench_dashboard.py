@@ -1,7 +1,8 @@
 """E-stop feedback in the dashboard: press → ESTOP on screen, and → confirmed by the console.
 
 One ``countersteer serve`` (simulated rig) and Debian's chromium (headless, software WebGL),
-the 3D view hidden and shown, ``--presses`` clicks each (from IDLE every time). "Shown" is the
+the 3D view hidden and shown, ``--presses`` clicks each from IDLE and from RUN (the bike
+moving: the 3D view draws every frame). "Shown" is the
 first animation frame after the badge says ESTOP (the frame that paints it), from the press
 event's timestamp; "confirmed" is when the first ESTOP sample (or status) reached the page.
 Prints a markdown table and writes bench/results/dashboard.md.
@@ -69,10 +70,13 @@ def main() -> int:
                         timeout=20000
                     )
                     page.wait_for_timeout(3000)  # viser loaded and drawing
-                shown, confirmed = measure_estop(page, api, args.presses)
-                label = "3D view shown" if view3d else "3D view hidden"
-                lines.append(row(f"{label}: press → ESTOP on screen", shown))
-                lines.append(row(f"{label}: press → confirmed by a sample", confirmed))
+                for from_run in (False, True):
+                    shown, confirmed = measure_estop(page, api, args.presses, from_run=from_run)
+                    label = ("3D view shown" if view3d else "3D view hidden") + (
+                        ", from RUN" if from_run else ", from IDLE"
+                    )
+                    lines.append(row(f"{label}: press → ESTOP on screen", shown))
+                    lines.append(row(f"{label}: press → confirmed by a sample", confirmed))
                 context.close()
             api.close()
         finally:

@@ -136,6 +136,14 @@ function openReplay(name, samples) {
   viewerReplay.name = name;
   viewerReplay.show(tMax);
 }
+// a page that goes away with a replay open gives the 3D view back to the live telemetry
+window.addEventListener("pagehide", () => {
+  if (!viewerReplay.name) return;
+  viewerReplay.name = null;
+  const headers = { "X-Countersteer-Request": "1" };
+  if (getToken()) headers.Authorization = `Bearer ${getToken()}`;
+  fetch("/api/viewer/replay", { method: "DELETE", headers, keepalive: true }).catch(() => {});
+});
 $("scrub").addEventListener("input", () => {
   const t = Number($("scrub").value);
   plots.scrub(t);

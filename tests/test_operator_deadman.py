@@ -471,3 +471,21 @@ def test_a_host_stall_of_the_loop_itself_is_not_counted_against_the_operator():
     assert not alive and t_lost is not None
     assert lease2.stall_credit_s == 0.5
     assert t_lost <= 1_000 * MS + 300 * MS  # at most one timeout past the plain deadman
+
+
+def test_the_guard_extends_only_a_live_lease():
+    """An authorized heartbeat's headers extend a live lease at once; a lapsed or never-held
+    lease is started only by the route (which names the holder and logs the connect)."""
+    import time
+
+    lease = OperatorLease(0.5)
+    assert not lease.extend(time.monotonic_ns())  # never held
+    lease.beat("dash", arrived_ns=time.monotonic_ns() - 400_000_000)  # 0.4 s old
+    now = time.monotonic_ns()
+    assert lease.extend(now)
+    assert lease.view().holder == "dash" and lease.age_ns() < 400_000_000
+    assert not lease.extend(now - 1)  # an older arrival never moves it back
+    lapsed = OperatorLease(0.5)
+    lapsed.beat("dash", arrived_ns=time.monotonic_ns() - 600_000_000)
+    assert not lapsed.extend(time.monotonic_ns()) and not lapsed.alive()
+    assert not OperatorLease(0.5, clock_ns=lambda: 0).extend(time.monotonic_ns())  # lockstep

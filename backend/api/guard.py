@@ -41,6 +41,7 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 ESTOP_PATH = "/api/estop"
 ARRIVED_NS_KEY = "countersteer.arrived_ns"  # scope key: time.monotonic_ns() at the guard
+HEARTBEAT_PATH = "/api/operator/heartbeat"
 CUSTOM_HEADER = b"x-countersteer-request"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 SECURITY_HEADERS = (
@@ -118,6 +119,10 @@ class RequestGuard:
                 await self._pass_body(scope, receive, send, headers, reads_body=False)
                 return
             self._check_state_change(scope, headers, host)
+            if scope["path"] == HEARTBEAT_PATH and scope["method"] == "POST":
+                # authorized: a live operator lease dates from now, not from when the body
+                # and the route get their turn on a loaded host (OperatorLease.extend)
+                self.console.operator.extend(scope[ARRIVED_NS_KEY])
             await self._pass_body(scope, receive, send, headers, reads_body=True)
         except Refusal as r:
             self.refused[r.code] = self.refused.get(r.code, 0) + 1

@@ -108,6 +108,21 @@ class OperatorLease:
             self._count_gap(holder, stamp, now)
         return self.view()
 
+    def extend(self, arrived_ns: int) -> bool:
+        """Extend a *live* lease to ``arrived_ns`` (same clock): the request guard's call for
+        an authorized heartbeat the moment its headers are in, before its body is read and
+        the route runs (measured: up to 0.2 s later on a loaded host, enough to lapse). A
+        lapsed or never-held lease is not renewed here: only the route's :meth:`beat`
+        starts one (and says so as an event). True if extended."""
+        if self.clock_ns is not time.monotonic_ns:
+            return False  # another clock (lockstep): the guard's stamp means nothing here
+        with self._gaps_lock:
+            last = self._last
+            if last is None or not self.alive(arrived_ns) or arrived_ns <= last[0]:
+                return False
+            self._last = (arrived_ns, last[1])
+            return True
+
     def _count_gap(self, holder: str, stamp_ns: int, now_ns: int) -> None:
         last = self._holder_last_ns.get(holder)
         if last is None and len(self._holder_last_ns) >= MAX_GAP_HOLDERS:

@@ -224,18 +224,26 @@ ESTOP_PROBE_JS = """() => {
 }"""
 
 
-def measure_estop(page, api: httpx.Client, presses: int) -> tuple[list[float], list[float]]:  # type: ignore[no-untyped-def]
-    """Click the e-stop ``presses`` times (from IDLE each time): the ms from the press to the
-    frame showing ESTOP, and to the console's confirmation (the first ESTOP sample or status)."""
+def measure_estop(  # type: ignore[no-untyped-def]
+    page, api: httpx.Client, presses: int, *, from_run: bool = False
+) -> tuple[list[float], list[float]]:
+    """Click the e-stop ``presses`` times (from IDLE each time, or from RUN with ``from_run``:
+    the bike moving, the 3D view drawing every frame): the ms from the press to the frame
+    showing ESTOP, and to the console's confirmation (the first ESTOP sample or status)."""
     shown: list[float] = []
     confirmed: list[float] = []
+    start = "RUN" if from_run else "IDLE"
     for _ in range(presses):
         bring_to_idle(api)
+        if from_run:  # the page holds the operator lease
+            api.post("/api/arm", headers={"X-Countersteer-Request": "1"})
         page.wait_for_function(
-            "document.getElementById('mode').textContent === 'IDLE' && "
+            f"document.getElementById('mode').textContent === '{start}' && "
             "window.countersteer.statusBar.estopPending === null",
             timeout=15000,
         )
+        if from_run:
+            page.wait_for_timeout(500)  # the bike under way
         page.evaluate(ESTOP_PROBE_JS)
         box = page.locator("#estop").bounding_box()
         assert box is not None

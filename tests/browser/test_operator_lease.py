@@ -75,3 +75,49 @@ def test_a_blocked_main_thread_does_not_starve_the_lease(
         context.close()
         bring_to_idle(api)
     assert not record.errors, record.errors
+
+
+HIDE = """() => {
+  Object.defineProperty(document, "visibilityState", { configurable: true, get: () => "hidden" });
+  document.dispatchEvent(new Event("visibilitychange"));
+}"""
+
+
+def test_the_3d_window_holds_the_lease_while_the_dashboard_tab_is_hidden(
+    browser, server: Server, record: PageRecord, api: httpx.Client
+) -> None:
+    """A hidden dashboard drops the lease (its e-stop is not in front of the operator); the 3D
+    view in a window of its own is the dashboard's 3D layout, with the status bar and the
+    e-stop, and holds the lease itself."""
+    context, dash = open_page(browser, server.url, record)
+    try:
+        dash.wait_for_function(f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive")
+        dash.wait_for_function(f"{JS}.panels.viewer.url !== null", timeout=10000)
+        href = dash.locator("#viser-open").get_attribute("href")
+        assert href is not None and href.endswith("/?view=3d")
+        view = context.new_page()
+        view.on("pageerror", lambda e: record.errors.append(str(e)))
+        view.goto(f"{server.url}{href}")
+        view.wait_for_function(f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive")
+        expect(view.locator("#estop")).to_be_visible()
+        expect(view.locator("#mode")).to_be_visible()
+        expect(view.locator("#plots")).to_be_hidden()
+        expect(view.locator("#viser-frame")).to_be_visible(timeout=10000)
+        expect(view.locator("#viser-open")).to_be_hidden()
+        timeout_s = api.get("/api/status").json()["operator"]["timeout_s"]
+        dash.evaluate(HIDE)
+        sent = dash.evaluate(f"{JS}.operator.sent")
+        time.sleep(2 * timeout_s)
+        assert dash.evaluate(f"{JS}.operator.sent") <= sent + 1  # at most one in flight
+        lease = api.get("/api/status").json()["operator"]
+        probe = f"[{JS}.operator.sent, {JS}.operator.failed, {JS}.operator.lastFailure]"
+        assert lease["alive"], (lease, view.evaluate(probe))  # the 3D window's beats
+        view.evaluate(HIDE)  # both hidden: nobody holds it
+        deadline = time.monotonic() + 2 * timeout_s + 10.0
+        while api.get("/api/status").json()["operator"]["alive"]:
+            assert time.monotonic() < deadline, "the lease outlived both pages being hidden"
+            time.sleep(0.1)
+    finally:
+        context.close()
+        bring_to_idle(api)
+    assert not record.errors, record.errors
