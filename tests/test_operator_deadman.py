@@ -286,8 +286,10 @@ def test_the_threaded_loop_stops_a_lapsed_lease_by_itself(tmp_path):
             clock.ns += 2_000_000
             tripped.wait(0.002)
         assert tripped.is_set(), c.runtime.status
-        # after the timeout, and at most one timeout of stall credit later (a loaded host)
-        assert 0.5e9 < clock.ns - beat_ns <= 1.0e9 + 0.1e9
+        # after the timeout, and at most the stall credit's cap later (a loaded host)
+        from backend.control.operator import STALL_CREDIT_TIMEOUTS
+
+        assert 0.5e9 < clock.ns - beat_ns <= (1 + STALL_CREDIT_TIMEOUTS) * 0.5e9 + 0.1e9
         assert c.runtime.status.fault.code == "OPERATOR_LOST"
         samples = c.runtime.ring.read_since(head, 10000).samples
         first = next(i for i, s in enumerate(samples) if s.mode == "FAULT")
@@ -441,9 +443,11 @@ def test_a_running_loop_without_beats_trips_after_exactly_the_timeout():
 
 
 def test_a_host_stall_of_the_loop_itself_is_not_counted_against_the_operator():
+    from backend.control.operator import STALL_CREDIT_TIMEOUTS
+
     """The loop held 0.5 s (the whole process starved): the beats that arrived meanwhile
     wait in the socket. The first tick after the stall must not trip; without beats the
-    deadman trips 0.5 s of running loop later, and the credit never exceeds one timeout."""
+    deadman trips 0.5 s of running loop later, and the credit never exceeds its cap."""
     now = [0]
     lease = OperatorLease(0.5, clock_ns=lambda: now[0])
     lease.beat("dash")
@@ -456,7 +460,13 @@ def test_a_host_stall_of_the_loop_itself_is_not_counted_against_the_operator():
     # no more beats: 0.5 s of running loop, then the stop
     verdicts = judged(lease, now, 60)
     assert verdicts.index(False) == 50
-    # stall after stall with nobody beating: the credit is capped at one timeout
+    # a host frozen for 1 s (measured under load) does not trip either
+    now[0] += 1_000 * MS
+    lease.beat("dash")
+    judged(lease, now, 1)
+    now[0] += 1_000 * MS
+    assert lease.judge(PERIOD) and lease.stall_credit_s == pytest.approx(0.99)
+    # stall after stall with nobody beating: the credit is capped
     lease2_now = [0]
     lease2 = OperatorLease(0.5, clock_ns=lambda: lease2_now[0])
     lease2.beat("dash")
@@ -469,8 +479,9 @@ def test_a_host_stall_of_the_loop_itself_is_not_counted_against_the_operator():
             t_lost = lease2_now[0]
             break
     assert not alive and t_lost is not None
-    assert lease2.stall_credit_s == 0.5
-    assert t_lost <= 1_000 * MS + 300 * MS  # at most one timeout past the plain deadman
+    assert lease2.stall_credit_s == STALL_CREDIT_TIMEOUTS * 0.5
+    # at most the cap past the plain deadman
+    assert t_lost <= (0.5 + STALL_CREDIT_TIMEOUTS * 0.5) * 1e9 + 300 * MS
 
 
 def test_the_guard_extends_only_a_live_lease():

@@ -20,6 +20,9 @@ _HOLDER_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.:@-]{0,63}$")
 # upper bounds (s) of the heartbeat gap histogram's buckets; the last one is +inf
 GAP_BUCKETS_S = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.75, 1.0, 2.0, float("inf"))
 MAX_GAP_HOLDERS = 16  # holders are named by clients: cap what is kept per name
+# a host stall of the loop is credited to the operator up to this many timeouts (0.5 s → 2 s):
+# host freezes of up to 1 s were measured under load; the bound keeps a stop in sight
+STALL_CREDIT_TIMEOUTS = 4
 
 
 class GapHistogram:
@@ -147,10 +150,12 @@ class OperatorLease:
         """The control loop's judgement, once per tick (the loop thread only): is the lease
         alive? Time in which the loop itself could not run (a host stall: the gap since its
         previous judgement beyond one period) is not counted against the operator, since no
-        heartbeat could be taken up in it either; that credit restarts with every new beat
-        and is capped at one timeout. So a starved web server beside a running loop still
-        stops the motor after ``timeout_s``; a stalled host, at most one timeout later
-        (measured: the whole server process held 0.6 s on a loaded 2-core host)."""
+        heartbeat could be taken up in it either, and the loop could not drive the motor
+        in it; that credit restarts with every new beat and is capped at
+        ``STALL_CREDIT_TIMEOUTS`` timeouts. So a starved web server beside a running loop
+        still stops the motor after ``timeout_s`` of the loop running; a stalled host, at
+        most that cap later (measured: the whole host frozen 0.6-1.0 s at a time under load
+        on this 2-core VM, bench/results/sim_load_deadman.md)."""
         now = self.clock_ns()
         prev, self._prev_judged_ns = self._prev_judged_ns, now
         last = self._last
@@ -162,7 +167,8 @@ class OperatorLease:
         if prev is not None and now - prev > 2 * period_ns:
             stalled = now - max(prev, last[0]) - period_ns
             if stalled > 0:
-                self._stall_credit_ns = min(self._timeout_ns, self._stall_credit_ns + stalled)
+                cap = STALL_CREDIT_TIMEOUTS * self._timeout_ns
+                self._stall_credit_ns = min(cap, self._stall_credit_ns + stalled)
         return now - last[0] - self._stall_credit_ns <= self._timeout_ns
 
     @property

@@ -111,7 +111,13 @@ def test_the_3d_window_holds_the_lease_while_the_dashboard_tab_is_hidden(
         assert dash.evaluate(f"{JS}.operator.sent") <= sent + 1  # at most one in flight
         lease = api.get("/api/status").json()["operator"]
         probe = f"[{JS}.operator.sent, {JS}.operator.failed, {JS}.operator.lastFailure]"
-        assert lease["alive"], (lease, view.evaluate(probe))  # the 3D window's beats
+        arrivals = [
+            line
+            for line in api.get("/metrics").text.splitlines()
+            if "dashboard-3d" in line and ("_max" in line or "_count" in line)
+        ]
+        assert lease["alive"], (lease, view.evaluate(probe), arrivals)  # the 3D window's beats
+        assert lease["holder"] == "dashboard-3d"
         view.evaluate(HIDE)  # both hidden: nobody holds it
         deadline = time.monotonic() + 2 * timeout_s + 10.0
         while api.get("/api/status").json()["operator"]["alive"]:
