@@ -24,6 +24,7 @@ import httpx
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests" / "browser"))
+sys.path.insert(0, str(HERE.parent / "tests"))  # ports.py
 
 from browser_support import (  # noqa: E402
     CHROMIUM,
