@@ -385,6 +385,9 @@ class Console:
             )
         model = self._bike(name, float(speed_m_s))
         with self._settings_lock:
+            # the bike is part of the loop: a speed (or vehicle) at which the running
+            # controller, estimator and hands would go unstable is refused like a gain change
+            self.check_loop(replace(self.runtime.design, bike=model))
             self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
             changed = name != self.vehicle_name
             self.vehicle_name = name

@@ -102,3 +102,39 @@ def test_live_transparency_figure_reads_the_ring_in_run(tmp_path):
         assert fig.rms_rad < 0.05 * fig.swing_rad + 1e-3  # transparent: a few % of the swing
     finally:
         console.stop()
+
+
+def test_a_speed_that_would_destabilise_the_loop_is_refused_with_the_poles(tmp_path):
+    """PUT /api/speed runs the whole-loop check like a gain change: the bike is part of the
+    loop. At 60 m/s the weave, seen by the bike through the estimator's lag, grows with a stiff
+    grip for both controllers (bench/results/haptic.md, speed sweep); 30 m/s holds."""
+    settings = load_settings(paths={"data_dir": tmp_path}, controller={"kind": "transparent"})
+    console = Console(settings, lockstep=True, with_viewer=False)
+    try:
+        with TestClient(create_app(console), base_url="http://127.0.0.1") as c:
+            for kind in ("transparent", "paper"):
+                assert c.put("/api/controller", json={"kind": kind}).status_code == 200
+                before = console.runtime.design
+                r = c.put("/api/speed", json={"speed_m_s": 60.0})
+                assert r.status_code == 422, r.text
+                body = r.json()
+                assert body["code"] == "unstable_loop" and "60 m/s" in body["message"]
+                radii = [p["abs"] for p in body["closed_loop_poles"]]
+                assert max(radii) > 1.0
+                assert console.runtime.design is before  # nothing changed
+                assert console.runtime.design.bike.speed_m_s == 20.0
+                r = c.put("/api/speed", json={"speed_m_s": 30.0})
+                assert r.status_code == 200 and r.json() == {"speed_m_s": 30.0}
+                assert console.runtime.design.bike.speed_m_s == 30.0
+                assert console.loop_verdict().stable
+                assert c.put("/api/speed", json={"speed_m_s": 20.0}).status_code == 200
+            # a vehicle switch changes the bike too: the bicycle at 8 m/s with the
+            # transparent controller and a stiff grip oscillates, refused the same way
+            assert c.put("/api/controller", json={"kind": "transparent"}).status_code == 200
+            assert c.put("/api/speed", json={"speed_m_s": 8.0}).status_code == 200
+            r = c.put("/api/vehicle", json={"vehicle": "whipple"})
+            assert r.status_code == 422 and r.json()["code"] == "unstable_loop", r.text
+            assert console.vehicle_name == "sharp1971"
+            assert console.runtime.design.bike.vehicle == "sharp1971"
+    finally:
+        console.stop()

@@ -209,12 +209,24 @@ def test_vehicle_switch_refused_while_armed_and_eigenvalues_follow_the_speed(bic
     assert c.runtime.design.bike.vehicle == "whipple" and c.vehicle_name == "whipple"
     c.disarm()
     run(c, 2)
+    applied = []
     for speed in (2.0, 4.5, 6.0, 8.0):
-        c.set_speed(speed)
-        run(c, 1)
-        model = c.runtime.design.bike
+        before = c.runtime.design.bike
+        try:
+            c.set_speed(speed)
+        except ConsoleError as exc:
+            # the whole-loop check (issue 12): with a stiff grip the paper's loop oscillates
+            # on the slow bicycle; refused, nothing changed; the model it refused is checked
+            assert exc.code == "unstable_loop", exc
+            assert c.runtime.design.bike is before
+            model = c._bike("whipple", speed)
+        else:
+            run(c, 1)
+            model = c.runtime.design.bike
+            applied.append(speed)
         lam = np.log(np.linalg.eigvals(model.Ad[:4, :4]).astype(complex)) / DT
         np.testing.assert_allclose(np.sort_complex(lam), _benchmark_eigenvalues(speed), atol=1e-6)
+    assert 8.0 in applied
     with pytest.raises(ConsoleError, match="within"):
         c.set_speed(40.0)  # beyond the bicycle model's 30 m/s
     assert c.set_vehicle("sharp1971") == ("sharp1971", 8.0)
