@@ -134,6 +134,7 @@ class ControllerSettings(_Section):
     dob_bandwidth_hz: float = Field(8.0, gt=0.0, le=50.0)
     dob_order: int = Field(2, ge=1, le=2)
     output_limit_v: float = Field(24.0, gt=0.0)
+    horizon_samples: int = Field(1, ge=1, le=10)
 
 
 class ObserverSettings(_Section):

@@ -37,6 +37,16 @@ from core import haptic_analysis as ha
 
 RESULTS = Path(__file__).resolve().parent / "results" / "haptic.md"
 SPEEDS = (20.0, 8.0)
+SWEEP_SPEEDS = (2.0, 4.0, 8.0, 20.0, 30.0, 40.0, 45.0, 50.0, 60.0)
+# (horizon N, T_e, f_d, DOB order): the shipped design first, then the best of the scan
+TRADE_OFF = (
+    (1, 0.005, 8.0, 2),
+    (1, 0.005, 12.0, 1),
+    (1, 0.01, 8.0, 2),
+    (2, 0.0, 8.0, 2),
+    (2, 0.0, 12.0, 1),
+    (3, 0.005, 16.0, 1),
+)
 
 
 def pct(x: float) -> str:
@@ -161,6 +171,70 @@ def main() -> int:
                 f"k={h.stiffness_nm_per_rad:g}, c={h.damping_nm_s_per_rad:g}, "
                 f"J_h={h.inertia_kg_m2:g} |"
             )
+    lines += [
+        "",
+        "## Speed sweep: the whole loop over the hands grid (nominal plant, no extra delay)",
+        "",
+        "What PUT /api/speed (and /api/vehicle) now checks before it changes the bike: a speed "
+        "at which any hands of the grid make the running loop unstable is refused (422 "
+        "`unstable_loop` with the poles).",
+        "",
+        "| controller | speed [m/s] | unstable hands (of 36) | worst radius |",
+        "|---|---|---|---|",
+    ]
+    for kind in hs.KINDS:
+        for speed in SWEEP_SPEEDS:
+            blocks = hs.loop_blocks(settings, kind, speed)
+            verdicts = []
+            for k, c, jh in itertools.product(
+                hs.HAND_STIFFNESS, hs.HAND_DAMPING, hs.HAND_INERTIA
+            ):
+                loop, ideal = hs.linear_loop(
+                    settings, kind, speed, hands=ha.Hands(k, c, jh), blocks=blocks
+                )
+                verdicts.append(ha.loop_stability(loop, ideal))
+            bad = sum(not v.stable for v in verdicts)
+            radius = max(v.rig_radius for v in verdicts)
+            lines.append(f"| {kind} | {speed:g} | {bad} | {radius:.4f} |")
+    lines += [
+        "",
+        "## Design trade-off (transparent): performance against the extra-delay margin",
+        "",
+        "N: the inversion's horizon (`horizon_samples`), T_e, f_d, DOB order. Step at 20 m/s "
+        "(nonlinear rig, τ̂ feeds the bike); bandwidth from the linear loop; pole grid as above "
+        "(648 points per delay). The first row is the shipped design.",
+        "",
+        "| N | T_e [s] | f_d [Hz] | order | RMS 20 m/s | peak [mrad] | bandwidth 20 / 8 m/s "
+        "[Hz] | unstable, no delay | unstable, +1 sample | worst radius, +1 sample |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    f_hz = np.linspace(0.05, 6.0, 600)
+    for n_h, te, fd, order in TRADE_OFF:
+        tuned = settings.model_copy(
+            update={
+                "controller": settings.controller.model_copy(
+                    update={
+                        "horizon_samples": n_h,
+                        "tracking_time_constant_s": te,
+                        "dob_bandwidth_hz": fd,
+                        "dob_order": order,
+                    }
+                )
+            }
+        )
+        r = hs.step_case(tuned, "transparent", 20.0)
+        bws = [
+            hs.bandwidth_hz(f_hz, hs.bode(tuned, "transparent", v, f_hz)) for v in SPEEDS
+        ]
+        grid = hs.robustness_grid(tuned, "transparent", SPEEDS)
+        bad0 = sum(not p.stability.stable for p in grid if p.delay_samples == 0)
+        delayed = [p for p in grid if p.delay_samples == 1]
+        bad1 = sum(not p.stability.stable for p in delayed)
+        worst1 = max(p.stability.rig_radius for p in delayed)
+        lines.append(
+            f"| {n_h} | {te:g} | {fd:g} | {order} | {pct(r.rms_share)} | {mrad(r.peak_rad)} | "
+            f"{bws[0]:.2f} / {bws[1]:.2f} | {bad0} | {bad1} | {worst1:.4f} |"
+        )
     lines += [
         "",
         "## Rest: hands off, 10 s",

@@ -48,7 +48,13 @@ CONTROLLERS.register(
     ControllerInfo(
         uses_reference_preview=True,
         uses_current=True,
-        gain_names=("tracking_time_constant_s", "dob_bandwidth_hz", "dob_order", "output_limit_v"),
+        gain_names=(
+            "tracking_time_constant_s",
+            "dob_bandwidth_hz",
+            "dob_order",
+            "output_limit_v",
+            "horizon_samples",
+        ),
     ),
     label="Transparency (DOB + model inversion)",
     description=(

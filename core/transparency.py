@@ -55,6 +55,9 @@ __all__ = [
 ]
 
 
+MAX_HORIZON_SAMPLES = 10
+
+
 @dataclass(frozen=True)
 class TransparencyGains:
     """Tuning of the transparency controller.
@@ -72,12 +75,17 @@ class TransparencyGains:
         estimate then follows a ramping rider torque without lag).
     output_limit_v : float
         The controller's own output clamp ``±`` this [V] (the runtime clamps again).
+    horizon_samples : int
+        ``N``: the inversion aims the bar ``N`` samples ahead with the voltage held over them
+        (1 = the one-step inversion). A longer horizon asks less of one sample: a softer,
+        better-damped loop that tolerates a sample of unmodelled delay (docs/haptic.md).
     """
 
     tracking_time_constant_s: float
     dob_bandwidth_hz: float
     dob_order: int
     output_limit_v: float
+    horizon_samples: int = 1
 
     def __post_init__(self) -> None:
         for name in ("tracking_time_constant_s", "dob_bandwidth_hz", "output_limit_v"):
@@ -92,6 +100,12 @@ class TransparencyGains:
             raise ValueError("TransparencyGains.output_limit_v and dob_bandwidth_hz must be > 0")
         if self.dob_order not in (1, 2) or isinstance(self.dob_order, bool):
             raise ValueError(f"TransparencyGains.dob_order must be 1 or 2, got {self.dob_order!r}")
+        h = self.horizon_samples
+        if isinstance(h, bool) or not isinstance(h, int) or not 1 <= h <= MAX_HORIZON_SAMPLES:
+            raise ValueError(
+                f"TransparencyGains.horizon_samples must be an integer 1..{MAX_HORIZON_SAMPLES}, "
+                f"got {h!r}"
+            )
 
     def as_dict(self) -> dict[str, float]:
         return {
@@ -99,6 +113,7 @@ class TransparencyGains:
             "dob_bandwidth_hz": self.dob_bandwidth_hz,
             "dob_order": self.dob_order,
             "output_limit_v": self.output_limit_v,
+            "horizon_samples": self.horizon_samples,
         }
 
 
@@ -138,6 +153,11 @@ class TransparencyController:
         Designed DOB error poles ``eig((I − M C) Ad)``.
     decay : float
         ``λ`` [-].
+    theta_row_ahead : ndarray, shape (n,)
+        ``a_N``: the θ row of ``Ad^N`` (``N`` the horizon): ``θ_{k+N} = a_N · ẑ_k + b_N u_k``
+        with ``u`` held over the ``N`` samples.
+    theta_per_volt_ahead : float
+        ``b_N = e_θ · Σ_{j<N} Ad^j b_d`` [rad/V].
     deadband_rad : float
         Commanded one-sample moves smaller than this are dropped (half an encoder count: the
         encoder cannot see them) [rad].
@@ -152,6 +172,8 @@ class TransparencyController:
     gain: np.ndarray
     poles: np.ndarray
     decay: float
+    theta_row_ahead: np.ndarray
+    theta_per_volt_ahead: float
     deadband_rad: float = 0.0
 
     @property
@@ -160,9 +182,13 @@ class TransparencyController:
         return float(self.bd[Z_THETA])
 
     @property
+    def horizon_samples(self) -> int:
+        return self.gains.horizon_samples
+
+    @property
     def stiffness_v_per_rad(self) -> float:
-        """Feedback on the tracking error, ``(1 − λ)/b_θ`` [V/rad]."""
-        return (1.0 - self.decay) / self.theta_per_volt
+        """Feedback on the tracking error, ``(1 − λ^N)/b_N`` [V/rad]."""
+        return (1.0 - self.decay**self.horizon_samples) / self.theta_per_volt_ahead
 
 
 def dob_model(plant: HandlebarParams, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -229,7 +255,13 @@ def design_transparency(
     bd = Bd[:, 0]
     if not bd[Z_THETA] > 0.0:
         raise ValueError("the plant does not move the handlebar with voltage over one sample")
-    for arr in (Ad, bd, C, M):
+    # N samples ahead, u held: θ_{k+N} = e_θ Ad^N ẑ + e_θ Σ_{j<N} Ad^j b_d u (exact, same ZOH)
+    power, reach = np.eye(n), np.zeros(n)
+    for _ in range(gains.horizon_samples):
+        reach = reach + power @ bd
+        power = Ad @ power
+    theta_row_ahead = np.array(power[Z_THETA])
+    for arr in (Ad, bd, C, M, theta_row_ahead):
         arr.flags.writeable = False
     return TransparencyController(
         gains=gains,
@@ -241,6 +273,8 @@ def design_transparency(
         gain=M,
         poles=np.sort_complex(poles.astype(complex)),
         decay=decay,
+        theta_row_ahead=theta_row_ahead,
+        theta_per_volt_ahead=float(reach[Z_THETA]),
         deadband_rad=float(deadband_rad),
     )
 
@@ -295,18 +329,22 @@ def transparency_step(
     Notes
     -----
     ``ẑ_k = z̄ + M (y − C z̄)``, ``z̄ = Ad ẑ_{k−1} + b_d u_{k−1}`` (eq. 18-20, current form);
-    ``u_k = sat([θ* − a_θ · ẑ_k] / b_θ)``, ``a_θ`` the θ row of ``Ad``, with
-    ``θ* = δ_{k+1|k} − λ (δ_k − θ̂_k)`` moved towards ``θ̂_k`` by ``deadband_rad`` (0 within it).
+    ``u_k = sat([θ* − a_N · ẑ_k] / b_N)`` (horizon ``N``; ``N = 1``: ``a_1`` the θ row of
+    ``Ad``, ``b_1 = b_θ``), with ``θ* = δ_{k+N|k} − λ^N (δ_k − θ̂_k)`` moved towards ``θ̂_k``
+    by ``deadband_rad`` (0 within it); ``δ_{k+N|k} = δ_k + N (δ_{k+1|k} − δ_k)`` (exact for
+    ``N = 1``; the bike's motion is slow against ``N`` samples).
     """
     z_bar = c.Ad @ s.z_hat + c.bd * voltage_prev_v
     z_hat = z_bar + c.gain @ (np.array([angle_rad, current_a]) - c.C @ z_bar)
-    target = reference_next_rad - c.decay * (reference_rad - z_hat[Z_THETA])
+    N = c.horizon_samples
+    ahead = reference_rad + N * (reference_next_rad - reference_rad)
+    target = ahead - c.decay**N * (reference_rad - z_hat[Z_THETA])
     # Below the encoder's resolution the error is not observable: acting on it would only
     # integrate noise into the motor current while static friction holds the bar (and the
     # torque estimate would read that current as a rider torque, steering the bike).
     step = target - z_hat[Z_THETA]
     target = z_hat[Z_THETA] + math.copysign(max(abs(step) - c.deadband_rad, 0.0), step)
-    unsaturated = (target - float(c.Ad[Z_THETA] @ z_hat)) / c.theta_per_volt
+    unsaturated = (target - float(c.theta_row_ahead @ z_hat)) / c.theta_per_volt_ahead
     limit = c.gains.output_limit_v
     voltage = min(max(unsaturated, -limit), limit)
     return TransparencyState(z_hat), TransparencyOutputs(
@@ -331,11 +369,12 @@ def linear_realization(
     B_c = np.zeros((n, 5))
     B_c[:, 0:2] = c.gain
     B_c[:, 2] = IMC @ c.bd
-    g = -np.array(c.Ad[Z_THETA], dtype=float)
-    g[Z_THETA] += c.decay
-    g /= c.theta_per_volt
+    N, b_N, lam_N = c.horizon_samples, c.theta_per_volt_ahead, c.decay**c.horizon_samples
+    g = -np.array(c.theta_row_ahead, dtype=float)
+    g[Z_THETA] += lam_N
+    g /= b_N
     C_c = (g @ A_c).reshape(1, n)
     D_c = (g @ B_c).reshape(1, 5)
-    D_c[0, 3] += -c.decay / c.theta_per_volt
-    D_c[0, 4] += 1.0 / c.theta_per_volt
+    D_c[0, 3] += (1.0 - N - lam_N) / b_N
+    D_c[0, 4] += N / b_N
     return A_c, B_c, C_c, D_c

@@ -71,9 +71,34 @@ def test_ramp_torque_needs_the_second_order_dob():
             assert lag > 0.1 and np.min(np.abs(theta[-50:])) > 1e-4  # a standing error
 
 
-def test_linear_realization_equals_the_step_function():
+@pytest.mark.parametrize("horizon", [2, 3])
+def test_horizon_n_voltage_lands_the_bar_n_samples_ahead(horizon):
+    """Horizon N: the voltage chosen at the tick of an unforeseen reference step, held N
+    samples on the exact ZOH of eq. (12) from the bar's true state (DOB converged on the
+    rider's 7 N m), puts θ on r − λ^N (r − θ_k) exactly: the design equation."""
+    c = tr.design_transparency(LINEAR, DT, tr.TransparencyGains(0.02, 8.0, 2, 1e6, horizon))
+    model = hb.discretize(LINEAR, DT)
+    x = np.zeros(3)
+    s = tr.transparency_initial_state(c, 0.0, 0.0)
+    u = 0.0
+    r = 0.01
+    for k in range(201):
+        x = hb.step(model, x, tau_h=7.0, u=u, tau_sp=0.0)
+        ref = 0.0 if k < 200 else r
+        s, out = tr.transparency_step(c, s, ref, ref, x[hb.X_THETA], x[hb.X_CURRENT], u)
+        u = out.voltage_v
+    theta_k = x[hb.X_THETA]
+    for _ in range(horizon):
+        x = hb.step(model, x, tau_h=7.0, u=u, tau_sp=0.0)
+    lam_n = np.exp(-horizon * DT / 0.02)
+    assert x[hb.X_THETA] == pytest.approx(r - lam_n * (r - theta_k), abs=1e-9)
+    assert c.stiffness_v_per_rad == pytest.approx((1 - lam_n) / c.theta_per_volt_ahead)
+
+
+@pytest.mark.parametrize("horizon", [1, 2, 3])
+def test_linear_realization_equals_the_step_function(horizon):
     rng = np.random.default_rng(1)
-    c = tr.design_transparency(PLANT, DT, tr.TransparencyGains(0.005, 8.0, 2, 1e9))
+    c = tr.design_transparency(PLANT, DT, tr.TransparencyGains(0.005, 8.0, 2, 1e9, horizon))
     A, B, C, D = tr.linear_realization(c)
     s = tr.transparency_initial_state(c, 0.0, 0.0)
     xi = s.z_hat.copy()
@@ -102,6 +127,9 @@ def test_pid_linear_realization_equals_pid_step():
 
 
 def test_gains_are_validated():
+    for bad in (0, 11, 1.5, True):
+        with pytest.raises(ValueError, match="horizon_samples"):
+            tr.TransparencyGains(0.01, 8.0, 2, 24.0, bad)
     with pytest.raises(ValueError, match="dob_order"):
         tr.TransparencyGains(0.01, 8.0, 3, 24.0)
     with pytest.raises(ValueError, match="non-negative"):

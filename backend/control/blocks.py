@@ -107,6 +107,7 @@ def controller_from_settings(settings: Any) -> tuple[str, tr.TransparencyGains]:
         dob_bandwidth_hz=c.dob_bandwidth_hz,
         dob_order=c.dob_order,
         output_limit_v=c.output_limit_v,
+        horizon_samples=c.horizon_samples,
     )
     return c.kind, gains
 

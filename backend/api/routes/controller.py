@@ -42,6 +42,7 @@ class ControllerView(sc.View):
     dob_bandwidth_hz: float
     dob_order: int
     output_limit_v: float
+    horizon_samples: int = Field(description="the inversion's horizon N [samples]")
     stiffness_v_per_rad: float = Field(description="transparency: feedback on δ − θ_h")
     closed_loop_poles: list[sc.Pole] = Field(
         description="the whole loop: controller, torque estimator, bike (nominal plant)"
@@ -58,6 +59,7 @@ class ControllerUpdate(sc.Body):
     dob_bandwidth_hz: float | None = Field(None, gt=0.0, le=50.0, allow_inf_nan=False)
     dob_order: int | None = Field(None, ge=1, le=2, description="1: constant, 2: ramp")
     output_limit_v: float | None = Field(None, gt=0.0, le=1000.0, allow_inf_nan=False)
+    horizon_samples: int | None = Field(None, ge=1, le=10, description="inversion horizon N")
 
 
 def transparency_figure(console: Console, window_s: float = TRANSPARENCY_WINDOW_S) -> Transparency:
