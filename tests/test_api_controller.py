@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from lockstep import lockstep_console, run_ticks
 
 from backend.api import create_app
 from backend.api.routes.controller import transparency_figure
@@ -79,20 +80,14 @@ def test_switch_kind_and_back(client):
 def test_live_transparency_figure_reads_the_ring_in_run(tmp_path):
     """Lockstep console in RUN under a rider step: the figure is the RMS of δ − θ_h over the
     RUN samples of the window, computed from the ring on the reader's side."""
-    settings = load_settings(paths={"data_dir": tmp_path}, controller={"kind": "transparent"})
-    console = Console(settings, lockstep=True, with_viewer=False)
+    console = lockstep_console(tmp_path, controller={"kind": "transparent"})
     try:
-        for _ in range(20):
-            console.rig.advance()
-            console.runtime.tick()
+        run_ticks(console, 20, operator=False)
         assert transparency_figure(console).samples == 0  # IDLE: nothing to say
         console.heartbeat("test")
         console.arm()
         console.set_rider(RiderProfile("step", torque_nm=10.0))
-        for _ in range(300):
-            console.heartbeat("test")
-            console.rig.advance()
-            console.runtime.tick()
+        run_ticks(console, 300)
         fig = transparency_figure(console, window_s=2.0)
         ring = console.runtime.ring
         samples = ring.read_since(ring.latest().seq - 200, limit=200).samples

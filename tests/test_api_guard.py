@@ -12,6 +12,7 @@ import json
 
 import pytest
 from fastapi.testclient import TestClient
+from lockstep import run_ticks
 from starlette.websockets import WebSocketDisconnect
 
 from backend.api import create_app
@@ -40,9 +41,7 @@ def world(tmp_path_factory):
 
 
 def _tick(console: Console, n: int = 3) -> None:
-    for _ in range(n):
-        console.rig.advance()
-        console.runtime.tick()
+    run_ticks(console, n, operator=False)  # the lease is the tests' own business here
 
 
 @pytest.fixture

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from lockstep import run_ticks as run
 
 from backend.console import Console, ConsoleError
 from backend.control.telemetry import Mode
@@ -20,27 +21,8 @@ from core.rider import RiderProfile
 
 
 @pytest.fixture
-def console(tmp_path):
-    # Lockstep has no stalls: test the real rig's 3-period watchdogs on the simulated one.
-    settings = load_settings(
-        paths={"data_dir": tmp_path},
-        rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
-    )
-    c = Console(settings, lockstep=True, with_viewer=False)
-    yield c
-    c.stop()
-
-
-def run(c: Console, n: int, operator: bool = True) -> list:
-    """``n`` periods of the world. With ``operator`` a heartbeat precedes every tick: the
-    operator is present (RUN and IDENTIFY need a live lease; the deadman tests pass False)."""
-    out = []
-    for _ in range(n):
-        if operator:
-            c.heartbeat("test")
-        c.rig.advance()
-        out.append(c.runtime.tick())
-    return out
+def console(make_lockstep):
+    return make_lockstep(real_watchdogs=True)
 
 
 def test_starts_idle_with_zero_command(console):
@@ -52,11 +34,8 @@ def test_starts_idle_with_zero_command(console):
 
 
 @pytest.fixture
-def paper_console(tmp_path):
-    settings = load_settings(paths={"data_dir": tmp_path}, controller={"kind": "paper"})
-    c = Console(settings, lockstep=True, with_viewer=False)
-    yield c
-    c.stop()
+def paper_console(make_lockstep):
+    return make_lockstep(controller={"kind": "paper"})
 
 
 def test_paper_fig8_fig9_rider_step(paper_console):

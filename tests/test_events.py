@@ -8,11 +8,11 @@ import logging
 import threading
 
 import pytest
+from lockstep import run_ticks as run
 
-from backend.console import Console, ConsoleError
+from backend.console import ConsoleError
 from backend.control.events import EVENTS_FILE, EventLog
 from backend.rig.sim_drive import FaultInjection, FaultKind
-from backend.settings import load_settings
 from core.rider import RiderProfile
 
 
@@ -89,19 +89,10 @@ def test_faults_and_estops_reach_the_servers_log_as_warnings(caplog):
 
 
 @pytest.fixture
-def console(tmp_path):
-    settings = load_settings(paths={"data_dir": tmp_path})
-    c = Console(settings, lockstep=True, with_viewer=False)
-    c.heartbeat("test")
-    yield c
-    c.stop()
-
-
-def run(c: Console, n: int) -> None:
-    for _ in range(n):
-        c.heartbeat("test")  # the operator is present (RUN and IDENTIFY need a live lease)
-        c.rig.advance()
-        c.runtime.tick()
+def console(make_lockstep):
+    c = make_lockstep()
+    c.heartbeat("test")  # the operator is present (RUN and IDENTIFY need a live lease)
+    return c
 
 
 def test_console_operations_are_events_at_their_control_time(console, tmp_path):

@@ -4,21 +4,15 @@ from __future__ import annotations
 
 import json
 
-from backend.console import Console
+from lockstep import lockstep_console
+from lockstep import run_ticks as run
+
 from backend.control.identification_manager import RUNS_DIR
-from backend.settings import load_settings
-
-
-def run(c: Console, n: int) -> None:
-    for _ in range(n):
-        c.heartbeat("test")  # the operator is present (RUN and IDENTIFY need a live lease)
-        c.rig.advance()
-        c.runtime.tick()
 
 
 def console_at(data):
-    c = Console(load_settings(paths={"data_dir": data}), lockstep=True, with_viewer=False)
-    c.heartbeat("test")
+    c = lockstep_console(data)
+    c.heartbeat("test")  # the operator is present (IDENTIFY needs a live lease)
     return c
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from lockstep import run_ticks
 
 from backend.console import Console, ConsoleError
 from backend.control.operator import HeartbeatThread, OperatorLease
@@ -19,24 +20,12 @@ from core.rider import RiderProfile
 
 
 @pytest.fixture
-def console(tmp_path):
-    settings = load_settings(
-        paths={"data_dir": tmp_path},
-        rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
-    )
-    c = Console(settings, lockstep=True, with_viewer=False)
-    yield c
-    c.stop()
+def console(make_lockstep):
+    return make_lockstep(real_watchdogs=True)
 
 
 def run(c: Console, n: int, operator: bool) -> list:
-    out = []
-    for _ in range(n):
-        if operator:
-            c.heartbeat("test")
-        c.rig.advance()
-        out.append(c.runtime.tick())
-    return out
+    return run_ticks(c, n, operator=operator)  # this file says each time whether one is present
 
 
 def periods_to_trip(c: Console) -> int:

@@ -10,6 +10,7 @@ import math
 import os
 
 import pytest
+from lockstep import run_ticks as run
 
 from backend.control.recorder import COLUMNS, Recorder, RecordingError, format_row
 from backend.control.ring import SampleRing
@@ -191,24 +192,8 @@ def test_a_start_without_space_is_refused_and_leaves_nothing(tmp_path, ring):
 
 # ---------------------------------------------------------------------- the console, lockstep
 @pytest.fixture
-def console(tmp_path):
-    from backend.console import Console
-    from backend.settings import load_settings
-
-    settings = load_settings(
-        paths={"data_dir": tmp_path},
-        rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
-    )
-    c = Console(settings, lockstep=True, with_viewer=False)
-    yield c
-    c.stop()
-
-
-def run(c, n: int) -> None:
-    for _ in range(n):
-        c.heartbeat("test")
-        c.rig.advance()
-        c.runtime.tick()
+def console(make_lockstep):
+    return make_lockstep(real_watchdogs=True)
 
 
 def test_api_stop_of_a_failed_recording_is_the_error_contract(console):

@@ -7,30 +7,20 @@ import math
 
 import numpy as np
 import pytest
+from lockstep import run_ticks as run
 
-from backend.console import Console, ConsoleError
+from backend.console import ConsoleError
 from backend.rig.sim_drive import FaultInjection, FaultKind
-from backend.settings import load_settings
 from core.rider import RiderProfile
 
 LOCK = math.radians(34.0)
 
 
 @pytest.fixture
-def console(tmp_path):
-    c = Console(load_settings(paths={"data_dir": tmp_path}), lockstep=True, with_viewer=False)
+def console(make_lockstep):
+    c = make_lockstep()
     c.heartbeat("test")  # the operator is present (RUN needs a live lease)
-    yield c
-    c.stop()
-
-
-def run(c: Console, n: int) -> list:
-    out = []
-    for _ in range(n):
-        c.heartbeat("test")
-        c.rig.advance()
-        out.append(c.runtime.tick())
-    return out
+    return c
 
 
 @pytest.mark.parametrize(("speed_m_s", "seconds"), [(20.0, 120), (8.0, 30)])

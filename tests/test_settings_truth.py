@@ -12,6 +12,8 @@ import threading
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from lockstep import lockstep_console
+from lockstep import run_ticks as run
 
 from backend.api import create_app
 from backend.console import Console, ConsoleError
@@ -21,27 +23,11 @@ from backend.control.telemetry import Mode
 from backend.settings import load_settings
 
 
-def lockstep_console(tmp_path) -> Console:
-    settings = load_settings(
-        paths={"data_dir": tmp_path},
-        rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
-    )
-    return Console(settings, lockstep=True, with_viewer=False)
-
-
-def run(c: Console, n: int) -> None:
-    for _ in range(n):
-        c.heartbeat("test")
-        c.rig.advance()
-        c.runtime.tick()
-
-
 @pytest.fixture
-def console(tmp_path):
-    c = lockstep_console(tmp_path)
+def console(make_lockstep):
+    c = make_lockstep(real_watchdogs=True)
     run(c, 10)
-    yield c
-    c.stop()
+    return c
 
 
 def stall(c: Console) -> None:
@@ -106,7 +92,7 @@ def test_a_failed_parameter_save_changes_nothing_and_says_so(tmp_path):
     def full_disk(fd: int, data: bytes) -> int:
         raise OSError(28, "No space left on device")
 
-    c = lockstep_console(tmp_path)
+    c = lockstep_console(tmp_path, real_watchdogs=True)
     try:
         run(c, 10)
         before_design, before = c.runtime.design, c.parameters

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from lockstep import run_ticks as run
 from scipy.linalg import expm
 from scipy.optimize import brentq
 from test_sharp_model import (
@@ -116,24 +117,8 @@ def test_the_registry_lists_both_vehicles_for_settings_api_and_dashboard():
 
 
 @pytest.fixture
-def bicycle(tmp_path):
-    settings = load_settings(
-        paths={"data_dir": tmp_path},
-        bike={"vehicle": "whipple", "speed_m_s": 5.0},
-        rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
-    )
-    c = Console(settings, lockstep=True, with_viewer=False)
-    yield c
-    c.stop()
-
-
-def run(c: Console, n: int) -> list:
-    out = []
-    for _ in range(n):
-        c.heartbeat("test")
-        c.rig.advance()
-        out.append(c.runtime.tick())
-    return out
+def bicycle(make_lockstep):
+    return make_lockstep(real_watchdogs=True, bike={"vehicle": "whipple", "speed_m_s": 5.0})
 
 
 def test_haptic_loop_runs_the_bicycle_tick_by_tick(bicycle):
