@@ -460,9 +460,8 @@ def closed_loop_step(
 
             def tick() -> tuple[TelemetrySample, RigSample]:
                 console.heartbeat("report")  # this script is the operator: it holds the lease
-                stepper.advance()
-                sample = console.runtime.tick()
-                return sample, console.rig.drive.last_sample  # type: ignore[attr-defined]
+                truth = stepper.advance()  # the drive does not move again within the tick
+                return console.runtime.tick(), truth
 
             for _ in range(round(0.2 / dt)):
                 tick()

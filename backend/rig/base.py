@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
     from backend.rig.sim_drive import FaultInjection
     from core.rider import BikeView, RiderProfile
+    from core.rig_sim import RigSample
 
 
 class RigFaultCode(enum.StrEnum):
@@ -176,8 +177,9 @@ class Stepper(abc.ABC):
     """Capability STEPPING: the rig's time advances only when stepped (simulation clock)."""
 
     @abc.abstractmethod
-    def advance(self, periods: int = 1) -> object:
-        """Run the drive for ``periods`` periods (what it returns is the implementation's)."""
+    def advance(self, periods: int = 1) -> RigSample:
+        """Run the drive for ``periods`` periods; the simulated world's true state after them
+        (the oracle of tests and the report: true rider torque, true angle)."""
 
     @abc.abstractmethod
     def now_ns(self) -> int:
