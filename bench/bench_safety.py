@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import os
 import platform
@@ -252,6 +253,72 @@ def measure(name: str, make_load: Any, trials: int, seconds: float, env: dict[st
     return row
 
 
+@dataclass
+class Paired:
+    """Loop lateness with the 10 MB bodies on and off in alternating windows of one server run:
+    the machine's load drifts between separate runs (the others' work on a shared host), so the
+    issue's "within 1 ms of the same run without them" is judged window against window."""
+
+    windows: int
+    window_s: float
+    on_s: list[float] = field(default_factory=list)
+    off_s: list[float] = field(default_factory=list)
+    answers: dict[str, int] = field(default_factory=dict)
+    faults: dict[str, int] = field(default_factory=dict)
+
+    def line(self) -> str:
+        on, off = (1000 * quantile(v, 0.99) for v in (self.on_s, self.off_s))
+        faults = ", ".join(f"{k} ×{v}" for k, v in self.faults.items()) or "none"
+        return (
+            f"Paired run ({self.windows} alternating {self.window_s:g} s windows, RUN at 8 m/s, "
+            f"no e-stops): loop p99 lateness {on:.2f} ms with 10 MB bodies "
+            f"({len(self.on_s)} ticks; answers {self.answers}) and {off:.2f} ms without "
+            f"({len(self.off_s)} ticks): {on - off:+.2f} ms (issue 11 asks ≤ 1 ms); worst "
+            f"{1000 * max(self.on_s, default=float('nan')):.1f} / "
+            f"{1000 * max(self.off_s, default=float('nan')):.1f} ms; faults latched: {faults}."
+        )
+
+
+def measure_bodies_paired(windows: int, window_s: float) -> Paired:
+    out = Paired(windows, window_s)
+    with tempfile.TemporaryDirectory(prefix="bench-safety-") as tmp:
+        srv = Served(Path(tmp) / "data")
+        try:
+            srv.call("PUT", "/api/speed", json={"speed_m_s": 8.0})
+            time.sleep(2.0)
+            st = srv.status()
+            t0 = st["time_s"]
+            srv.to_run()
+            marks: list[tuple[int, bool]] = []
+            for k in range(windows):
+                on = k % 2 == 1
+                marks.append((srv.status()["seq"], on))
+                if not on:
+                    time.sleep(window_s)
+                    continue
+                load = BigBodies(srv.url, token=TOKEN if k % 4 == 1 else None)
+                load.start()
+                time.sleep(window_s)
+                load.stop()
+                for answer, n in load.answers.items():
+                    out.answers[answer] = out.answers.get(answer, 0) + n
+            marks.append((srv.status()["seq"], False))
+            samples = srv.samples_since(marks[0][0])
+            for (first, on), (last, _) in itertools.pairwise(marks):
+                late = [
+                    s["lateness_s"]
+                    for s in samples
+                    if first <= s["seq"] < last and s["lateness_s"] is not None
+                ]
+                (out.on_s if on else out.off_s).extend(late)
+            for f in srv.status()["fault_history"]:
+                if f["time_s"] >= t0:
+                    out.faults[f["code"]] = out.faults.get(f["code"], 0) + 1
+        finally:
+            srv.stop()
+    return out
+
+
 def measure_sigterm(trials: int) -> Row:
     row = Row("SIGTERM in RUN", "20 streams, a recording, a trickled PUT body open")
     exits: list[float] = []
@@ -363,7 +430,10 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=30, help="e-stops per load (default 30)")
     ap.add_argument("--seconds", type=float, default=20.0, help="least time under each load")
     ap.add_argument("--sigterm-trials", type=int, default=3)
-    ap.add_argument("--only", nargs="*", help=f"loads among {', '.join(LOADS)}, sigterm")
+    ap.add_argument(
+        "--only", nargs="*", help=f"loads among {', '.join(LOADS)}, bodies-paired, sigterm"
+    )
+    ap.add_argument("--paired-windows", type=int, default=10, help="on/off windows of 6 s")
     args = ap.parse_args()
     raise_own_fd_limit()
     rows: list[Row] = []
@@ -378,6 +448,11 @@ def main() -> int:
         row.detail = detail
         rows.append(row)
         print("\n".join(table([row])[2:]), "\n   ", json.dumps(row.load_stats), flush=True)
+    paired = None
+    if not args.only or "bodies-paired" in args.only:
+        print("bodies-paired ...", flush=True)
+        paired = measure_bodies_paired(args.paired_windows, 6.0)
+        print(paired.line(), flush=True)
     if not args.only or "sigterm" in args.only:
         print("SIGTERM ...", flush=True)
         row = measure_sigterm(args.sigterm_trials)
@@ -405,8 +480,12 @@ def main() -> int:
         diff = 1000 * (bodies.lateness_p99_s - ref.lateness_p99_s)
         out.append(
             f"Loop p99 lateness with 10 MB bodies minus the reference run: {diff:+.2f} ms "
-            "(issue 11 asks ≤ 1 ms)."
+            "(separate servers minutes apart: the host's load drifts between them; the paired "
+            "run below is the measure)."
         )
+        out.append("")
+    if paired is not None:
+        out.append(paired.line())
         out.append("")
     out.append("Load details (what the load generators saw):")
     out.append("")
