@@ -13,7 +13,8 @@ config but the token) from this process and its workers, separately:
 
 Under each, ``--trials`` times: RUN at 8 m/s (hands-off stable), then ``POST`` to the e-stop
 listener; the round trip (connect to last byte) and the ticks from the request to the first
-ESTOP tick (the listener's answer, checked against the telemetry). Over the whole load: the
+ESTOP tick (the listener's answer, checked against the telemetry), sent from a probe process of
+its own (the loads' generators would otherwise hold the probe's GIL). Over the whole load: the
 loop's lateness (p99 and worst, from every tick's ``lateness_s``) and the faults latched other
 than the e-stops themselves. Last, SIGTERM during RUN with 20 stream clients, a recording and a
 trickled PUT body open: ticks from the signal to ESTOP and the time to exit.
@@ -49,10 +50,10 @@ sys.path.insert(0, str(ROOT))
 
 from bench.safety_loads import (  # noqa: E402 - after the path
     BigBodies,
+    EStopProbe,
     HalfOpen,
     RestFlood,
     StreamClients,
-    estop_once,
     raise_own_fd_limit,
     wait_until,
 )
@@ -196,7 +197,14 @@ def quantile(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
-def measure(name: str, make_load: Any, trials: int, seconds: float, env: dict[str, str]) -> Row:
+def measure(
+    name: str,
+    make_load: Any,
+    trials: int,
+    seconds: float,
+    env: dict[str, str],
+    probe: EStopProbe,
+) -> Row:
     row = Row(name)
     with tempfile.TemporaryDirectory(prefix="bench-safety-") as tmp:
         srv = Served(Path(tmp) / "data", env)
@@ -223,7 +231,7 @@ def measure(name: str, make_load: Any, trials: int, seconds: float, env: dict[st
                                 break
                             continue
                     time.sleep(0.2)  # some RUN ticks under the load before the stop
-                    res = estop_once(srv.estop_url)
+                    res = probe.estop(srv.estop_url)
                     done += 1
                     if res.ok and res.ticks_to_estop is not None:
                         row.rtt_s.append(res.round_trip_s)
@@ -436,13 +444,14 @@ def main() -> int:
     ap.add_argument("--paired-windows", type=int, default=10, help="on/off windows of 6 s")
     args = ap.parse_args()
     raise_own_fd_limit()
+    probe = EStopProbe()  # e-stops sent from a process the loads' generators do not share
     rows: list[Row] = []
     for name, (detail, make, env) in LOADS.items():
         if args.only and name not in args.only:
             continue
         print(f"load {name} ...", flush=True)
         try:
-            row = measure(name, make, args.trials, args.seconds, env)
+            row = measure(name, make, args.trials, args.seconds, env, probe)
         except Exception as exc:  # one load that cannot run must not lose the others' rows
             row = Row(name, load_stats={"error": f"{type(exc).__name__}: {exc}"})
         row.detail = detail
@@ -453,6 +462,7 @@ def main() -> int:
         print("bodies-paired ...", flush=True)
         paired = measure_bodies_paired(args.paired_windows, 6.0)
         print(paired.line(), flush=True)
+    probe.close()
     if not args.only or "sigterm" in args.only:
         print("SIGTERM ...", flush=True)
         row = measure_sigterm(args.sigterm_trials)

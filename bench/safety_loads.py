@@ -74,6 +74,43 @@ def estop_once(estop_url: str, timeout_s: float = 5.0) -> EStopResult:
     return EStopResult(status == 200, rtt, body.get("ticks_to_estop"), status, body)
 
 
+def _probe_worker(conn: Any) -> None:
+    """The probe process: one e-stop per URL received, its result sent back."""
+    while True:
+        url = conn.recv()
+        if url is None:
+            return
+        conn.send(estop_once(url))
+
+
+class EStopProbe:
+    """:func:`estop_once` from a process of its own: the loads' generators (200 WebSocket
+    readers, 32 REST threads) share this process's GIL, and a probe waiting for it would time
+    them, not the console."""
+
+    def __init__(self) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_probe_worker, args=(child,), daemon=True)
+        self._proc.start()
+
+    def estop(self, estop_url: str, timeout_s: float = 10.0) -> EStopResult:
+        self._conn.send(estop_url)
+        if not self._conn.poll(timeout_s):
+            return EStopResult(False, timeout_s, None, 0, {"error": "probe process silent"})
+        result: EStopResult = self._conn.recv()
+        return result
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self._conn.send(None)
+        self._proc.join(5)
+        if self._proc.is_alive():
+            self._proc.kill()
+
+
 # ---------------------------------------------------------------------- stream clients
 class StreamClients:
     """``n`` WebSocket clients on /api/stream, each reading everything (one asyncio thread)."""
