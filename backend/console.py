@@ -271,6 +271,8 @@ class Console:
             sensors=self.sensor_config,
             torque_random_walk_nm_per_sqrt_s=self.settings.observer.torque_random_walk_nm_per_sqrt_s,
             direct_cutoff_hz=self.settings.direct.derivative_cutoff_hz,
+            coulomb_nm=params.friction_nm(),
+            delay_s=params.delay_s,
             controller_kind=self.controller_kind,
             transparency_gains=self.transparency_gains,
         )
@@ -598,7 +600,9 @@ class Console:
         self.event(
             "parameters",
             f"parameters J_eq = {params.inertia_kg_m2:.4g}, "
-            f"β'_eq = {params.viscous_nm_s_per_rad:.4g}, β_s = {params.coulomb_nm:.4g}",
+            f"β'_eq = {params.viscous_nm_s_per_rad:.4g}, β_s = {params.coulomb_nm:.4g} "
+            f"(f± {params.friction_nm()[0]:.4g}/{params.friction_nm()[1]:.4g}), "
+            f"delay {1e3 * params.delay_s:.3g} ms",
             **params.as_dict(),
         )
         return params

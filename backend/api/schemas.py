@@ -294,7 +294,10 @@ class Parameters(View):
 
     inertia_kg_m2: float
     viscous_nm_s_per_rad: float
-    coulomb_nm: float
+    coulomb_nm: float  # β_s; the mean of the two below when friction is by direction
+    coulomb_pos_nm: float  # f₊ (issue 13): dry friction turning positive
+    coulomb_neg_nm: float  # f₋: turning negative
+    delay_s: float  # the identified command→measurement delay, designed into the estimators
     provenance: Provenance
     beta_eq_nm_s_per_rad: float
     rig: dict[str, float]

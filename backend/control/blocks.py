@@ -167,10 +167,13 @@ def build_design(
     sensors: HandlebarConfig,
     torque_random_walk_nm_per_sqrt_s: float,
     direct_cutoff_hz: float,
+    coulomb_nm: tuple[float, float] | None = None,
+    delay_s: float = 0.0,
     controller_kind: str = "paper",
     transparency_gains: tr.TransparencyGains | None = None,
 ) -> ControlDesign:
-    """Design every block for ``plant`` at ``dt``. Raises ValueError on an impossible spec."""
+    """Design every block for ``plant`` at ``dt``; ``coulomb_nm`` ``(f₊, f₋)`` and ``delay_s``
+    go to the estimators (:func:`build_estimators`). Raises ValueError on an impossible spec."""
     if observer.kind not in OBSERVER_KINDS:
         raise ValueError(
             f"unknown observer kind {observer.kind!r}; known: {', '.join(OBSERVER_KINDS)}"
@@ -182,6 +185,8 @@ def build_design(
         sensors=sensors,
         torque_random_walk_nm_per_sqrt_s=torque_random_walk_nm_per_sqrt_s,
         direct_cutoff_hz=direct_cutoff_hz,
+        coulomb_nm=coulomb_nm,
+        delay_s=delay_s,
     )
     return ControlDesign(
         dt=dt,

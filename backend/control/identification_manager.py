@@ -169,14 +169,22 @@ class IdentificationManager:
         values = rec.result["methods"].get(method)
         if values is None:
             raise ConsoleError("unknown_method", f"run {run_id} has no method {method!r}", 422)
-        params = ParameterSet(
-            inertia_kg_m2=values["inertia_kg_m2"],
-            viscous_nm_s_per_rad=values["viscous_nm_s_per_rad"],
-            coulomb_nm=values["coulomb_nm"],
-            provenance=Provenance(
-                source="identification", run_id=run_id, method=method, applied_at=now_iso()
-            ),
-        )
+        try:
+            params = ParameterSet(
+                inertia_kg_m2=values["inertia_kg_m2"],
+                viscous_nm_s_per_rad=values["viscous_nm_s_per_rad"],
+                coulomb_nm=values["coulomb_nm"],
+                provenance=Provenance(
+                    source="identification", run_id=run_id, method=method, applied_at=now_iso()
+                ),
+                # issue 13: the live estimators get the delay and friction by direction too
+                # (a run recorded before them has neither: symmetric β_s, no delay)
+                coulomb_pos_nm=values.get("coulomb_pos_nm"),
+                coulomb_neg_nm=values.get("coulomb_neg_nm"),
+                delay_s=float(values.get("delay_s") or 0.0),
+            )
+        except ValueError as exc:  # e.g. a method's negative J: refused, nothing changes
+            raise ConsoleError("bad_parameters", f"run {run_id}, {method}: {exc}", 422) from None
         self._console.apply_parameters(params)
         rec.applied = True
         self._save(rec)

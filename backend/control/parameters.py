@@ -36,8 +36,29 @@ class Provenance:
 class ParameterSet:
     inertia_kg_m2: float  # J_eq
     viscous_nm_s_per_rad: float  # β'_eq, back-EMF damping included (eq. 7)
-    coulomb_nm: float  # β_s
+    coulomb_nm: float  # β_s (the mean of f₊ and f₋ when friction is by direction)
     provenance: Provenance
+    # Issue 13: dry friction by direction and the command→measurement delay, designed into the
+    # live estimators as `countersteer estimate` does with PARAMS.json. None: β_s (symmetric).
+    coulomb_pos_nm: float | None = None  # f₊, turning positive
+    coulomb_neg_nm: float | None = None  # f₋, turning negative
+    delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        # one normal form, so a saved set reads back equal: unset friction by direction is β_s
+        if self.coulomb_pos_nm is None:
+            object.__setattr__(self, "coulomb_pos_nm", float(self.coulomb_nm))
+        if self.coulomb_neg_nm is None:
+            object.__setattr__(self, "coulomb_neg_nm", float(self.coulomb_nm))
+        problem = parameter_problem(self)
+        if problem is not None:
+            raise ValueError(problem)
+
+    def friction_nm(self) -> tuple[float, float]:
+        """``(f₊, f₋)``: dry friction turning positive and negative [N m] (β_s when unset)."""
+        pos = self.coulomb_nm if self.coulomb_pos_nm is None else self.coulomb_pos_nm
+        neg = self.coulomb_nm if self.coulomb_neg_nm is None else self.coulomb_neg_nm
+        return float(pos), float(neg)
 
     def plant(self, rig: RigConstants) -> HandlebarParams:
         return rig.plant(
@@ -51,6 +72,9 @@ class ParameterSet:
             "inertia_kg_m2": self.inertia_kg_m2,
             "viscous_nm_s_per_rad": self.viscous_nm_s_per_rad,
             "coulomb_nm": self.coulomb_nm,
+            "coulomb_pos_nm": self.friction_nm()[0],
+            "coulomb_neg_nm": self.friction_nm()[1],
+            "delay_s": self.delay_s,
             "provenance": asdict(self.provenance),
         }
         if rig is not None:
@@ -63,6 +87,27 @@ class ParameterSet:
                 "gear_ratio": rig.gear_ratio,
             }
         return out
+
+
+MAX_DELAY_S = 0.1  # as PARAMS.json (backend.runio): a longer delay is not a rig's latency
+
+
+def parameter_problem(p: ParameterSet) -> str | None:
+    """Why ``p`` cannot be a handlebar's parameter set, or None (plain numbers in the text)."""
+    pos, neg = p.friction_nm()
+    values = {
+        "inertia_kg_m2": p.inertia_kg_m2,
+        "viscous_nm_s_per_rad": p.viscous_nm_s_per_rad,
+        "coulomb_nm": p.coulomb_nm,
+        "coulomb_pos_nm": pos,
+        "coulomb_neg_nm": neg,
+    }
+    for key, value in values.items():
+        if not (math.isfinite(value) and value > 0):
+            return f"{key} must be positive and finite, got {value}"
+    if not (math.isfinite(p.delay_s) and 0.0 <= p.delay_s <= MAX_DELAY_S):
+        return f"delay_s must be between 0 and {MAX_DELAY_S:g} s, got {p.delay_s}"
+    return None
 
 
 def now_iso() -> str:
@@ -108,15 +153,20 @@ class ParameterStore:
             return None
         try:
             d = json.loads(self.path.read_text(encoding="utf-8"))
-            values = {
+            values: dict[str, Any] = {
                 k: float(d[k]) for k in ("inertia_kg_m2", "viscous_nm_s_per_rad", "coulomb_nm")
             }
+            # added by issue 13; a file saved before has none of them (symmetric, no delay)
+            for k in ("coulomb_pos_nm", "coulomb_neg_nm", "delay_s"):
+                if d.get(k) is not None:
+                    values[k] = float(d[k])
             prov = Provenance(**d["provenance"])
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ParameterStoreError(f"{self.path}: unreadable parameter set: {exc}") from None
-        if not all(math.isfinite(v) and v > 0 for v in values.values()):
-            raise ParameterStoreError(f"{self.path}: parameters must be positive and finite")
-        return ParameterSet(**values, provenance=prov)
+        try:
+            return ParameterSet(**values, provenance=prov)
+        except ValueError as exc:
+            raise ParameterStoreError(f"{self.path}: {exc}") from None
 
     def save(self, p: ParameterSet) -> None:
         """Make ``p`` the saved set, or raise ``OSError`` with both files unchanged."""

@@ -10,6 +10,9 @@ const ROWS = [
   ["viscous_nm_s_per_rad", "β'_eq (incl. back-EMF)", "N m s/rad"],
   ["beta_eq_nm_s_per_rad", "β_eq (mechanical)", "N m s/rad"],
   ["coulomb_nm", "β_s", "N m"],
+  ["coulomb_pos_nm", "f₊ (dry friction, turning +)", "N m"],
+  ["coulomb_neg_nm", "f₋ (dry friction, turning −)", "N m"],
+  ["delay_ms", "delay (command → measurement)", "ms"],
 ];
 const RIG = [
   ["resistance_ohm", "R", "Ω"],
@@ -42,6 +45,7 @@ export class ParametersPanel {
     const key = JSON.stringify(p);
     if (key === this.lastKey) return;
     this.lastKey = key;
+    if (p.delay_s != null) p = { ...p, delay_ms: 1000 * p.delay_s };
     this.table.replaceChildren(
       ...ROWS.filter(([k]) => k in p).map(([k, label, unit]) =>
         el("tr", { "data-param": k }, el("th", { text: label }), el("td", { text: sig(p[k]) }), el("td", { class: "unit", text: unit })),
