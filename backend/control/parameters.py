@@ -153,13 +153,15 @@ class ParameterStore:
             return None
         try:
             d = json.loads(self.path.read_text(encoding="utf-8"))
-            values: dict[str, Any] = {
-                k: float(d[k]) for k in ("inertia_kg_m2", "viscous_nm_s_per_rad", "coulomb_nm")
-            }
+            keys = ["inertia_kg_m2", "viscous_nm_s_per_rad", "coulomb_nm"]
             # added by issue 13; a file saved before has none of them (symmetric, no delay)
-            for k in ("coulomb_pos_nm", "coulomb_neg_nm", "delay_s"):
-                if d.get(k) is not None:
+            keys += [k for k in ("coulomb_pos_nm", "coulomb_neg_nm", "delay_s") if k in d]
+            values: dict[str, Any] = {}
+            for k in keys:
+                try:
                     values[k] = float(d[k])
+                except (TypeError, ValueError):
+                    raise ValueError(f"{k} must be a number, got {d[k]!r}") from None
             prov = Provenance(**d["provenance"])
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ParameterStoreError(f"{self.path}: unreadable parameter set: {exc}") from None
