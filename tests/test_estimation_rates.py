@@ -92,8 +92,14 @@ def test_three_hertz_rider_sine_within_1_nm():
 @pytest.mark.xfail(
     strict=True,
     reason="known gap (issue 13 item 6): the Luenberger of the same spec tracks a 3 Hz rider "
-    "sine worse at 200 Hz (1.30 N m) and 1 kHz (1.56) than at 100 Hz (0.96), noise-free too "
-    "(the reduced observer's zeros move with dt); the Kalman does not (0.68 / 0.84 / 0.98)",
+    "sine worse at 200 Hz (1.30 N m) and 1 kHz (1.56) than at 100 Hz (0.96); the Kalman too "
+    "(0.68 / 0.84 / 0.98). Causes measured: (a) the design is not rate-invariant: the dominant "
+    "pair decays for T_s - dt (the one-sample-late allowance), 18 % faster at 100 Hz; its 3 Hz "
+    "lag is 11.2 / 13.0 / 14.3 ms (linear, noise- and friction-free); the same continuous "
+    "poles at every rate still give 1.24 / 1.43 N m; (b) this oracle, the true torque averaged "
+    "over the last sample, is dt/2 old: 4.5 ms of lag credited to 100 Hz only (linear RMS "
+    "0.41 vs it, 0.74 vs the instantaneous torque). Not quantisation noise: a 1 kHz design with "
+    "the 100 Hz tau-noise (0.2 T_s) gives 1.28.",
 )
 def test_three_hertz_rider_sine_no_worse_at_higher_rates():
     at = {rate: rms_after(replay(rate, 3.0, RIDER_3HZ), "luenberger") for rate in (100.0, 1000.0)}
