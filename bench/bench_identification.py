@@ -23,6 +23,7 @@ Usage: ``.venv/bin/python bench/bench_identification.py``; prints the tables and
 
 from __future__ import annotations
 
+import math
 import os
 import platform
 import time
@@ -248,6 +249,153 @@ def coverage_rows(repeats: int) -> list[str]:
     return lines
 
 
+# Issue 13 item 5: the conditions of its table that some method certifies, each a Monte Carlo
+# over the noise seed and the encoder phase (`--coverage KEY N [FIRST]`, `--coverage-table`).
+COVERAGE_CONDITIONS: dict[str, tuple[str, dict, dict]] = {
+    "ideal": ("ideal (paper run)", {}, {}),
+    "latency-friction": (
+        "5 ms latency, 1.9 / 1.5 N m",
+        {"measurement_latency_s": 0.005, "coulomb_pos_nm": 1.9, "coulomb_neg_nm": 1.5},
+        {},
+    ),
+    "clip": (
+        "12 V clip, log has applied voltage",
+        {},
+        {"amplitude_v": 16.0, "voltage_limit_v": 12.0},
+    ),
+    "white-quantum": ("angle white noise of one quantum", {"angle_noise_std_rad": Q}, {}),
+    "analogue-10ms": (
+        "analogue angle, jitter 1e-7 rad, 10 ms latency",
+        {"angle_sensor": "analog", "angle_noise_std_rad": 1e-7, "measurement_latency_s": 0.01},
+        {},
+    ),
+}
+COVERAGE_DIR = RESULTS.parent / "identification_coverage"  # one JSONL per condition
+
+
+def coverage_repeats(key: str, repeats: int, first: int = 0) -> None:
+    """Append one JSON line per (repeat, method, parameter) to ``COVERAGE_DIR/<key>.jsonl``:
+    value, claimed σ, flag and the truth, so an interrupted run keeps what it did."""
+    import json
+
+    name, imperfect, run_kw = COVERAGE_CONDITIONS[key]
+    table1 = plant()
+    true = truth_of(
+        table1,
+        imperfect.get("coulomb_pos_nm"),
+        imperfect.get("coulomb_neg_nm"),
+        float(imperfect.get("measurement_latency_s", 0.0)),
+    )
+    for k in range(first, first + repeats):
+        # seed and encoder phase drawn per repeat, reproducible by (key, k)
+        phase = float(np.random.default_rng([13, k]).uniform(0.0, 1.0))
+        run = make_run(table1, 60.0, True, seed=100 + k, encoder_phase=phase, **run_kw, **imperfect)
+        t0 = time.perf_counter()
+        report = ide.identify_all(
+            run, ide.MotorConstants.of(table1), applied_voltage_v=run.extras["voltage_applied_v"]
+        )
+        elapsed = time.perf_counter() - t0
+        COVERAGE_DIR.mkdir(parents=True, exist_ok=True)
+        with (COVERAGE_DIR / f"{key}.jsonl").open("a", encoding="utf-8") as out:
+            for method, r in report.results.items():
+                for param, (v, sd, flag) in estimates(r).items():
+                    line = {
+                        "condition": key,
+                        "repeat": k,
+                        "phase": phase,
+                        "method": method,
+                        "param": param,
+                        "value": float(v),
+                        "std": float(sd) if np.isfinite(sd) else None,
+                        "flag": bool(flag),
+                        "true": true[param],
+                        "reason": r.reasons.get(param),
+                        "model_floor": ide.MODEL_MISMATCH_REL_STD,  # in "std" already
+                    }
+                    out.write(json.dumps(line) + "\n")
+        print(f"  coverage {name}: repeat {k + 1} ({elapsed:.1f} s)", flush=True)
+
+
+def coverage_table(folder: Path = COVERAGE_DIR, floor: bool = True) -> list[str]:
+    """Per condition, method and parameter: repeats, the share with the truth within 3 claimed
+    σ, the share certified, and how many were certified while off by more than 3 σ."""
+    import json
+    from collections import defaultdict
+
+    cells: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
+    by_repeat: dict[tuple[str, int, str], dict[str, dict]] = defaultdict(dict)
+    for path in sorted(folder.glob("*.jsonl")):
+        for text in path.read_text(encoding="utf-8").splitlines():
+            d = json.loads(text)
+            cells[(d["condition"], d["method"], d["param"])].append(d)
+            by_repeat[(d["condition"], d["repeat"], d["method"])][d["param"]] = d
+    if floor:
+        # Repeats run before core.identification.MODEL_MISMATCH_REL_STD existed: their σ
+        # with the floor is recomputed exactly as assess() now reports it (in quadrature,
+        # relative to the value; f± relative to β_s).
+        for params in by_repeat.values():
+            for name, d in params.items():
+                if "model_floor" in d or d["std"] is None or name == "delay":
+                    continue
+                ref = params["beta_s"]["value"] if name.startswith("coulomb") else d["value"]
+                d["std"] = math.hypot(d["std"], ide.MODEL_MISMATCH_REL_STD * ref)
+    lines = [
+        "Per cell: truth within 3 claimed σ in % of the repeats (n) / certified in % of the "
+        "repeats; **bold** below 95 % while certified at least once; `no σ` the method "
+        "states none (its flag is down); ✗k: k repeats certified while off by more than 3 σ.",
+        "",
+        "| condition | method | n | " + " | ".join(SHORT) + " |",
+        "|---|---|---|" + "---|" * len(SHORT),
+    ]
+    for key, (name, _, _) in COVERAGE_CONDITIONS.items():
+        for method in ide.METHODS:
+            rows = [cells.get((key, method, p), []) for p in NAMES]
+            n = min((len(r) for r in rows), default=0)
+            if n == 0:
+                continue
+            out = []
+            for rs in rows:
+                if all(d["std"] is None for d in rs):
+                    out.append("no σ")
+                    continue
+                inside = sum(
+                    d["std"] is not None and abs(d["value"] - d["true"]) <= 3 * d["std"] for d in rs
+                )
+                certified = sum(d["flag"] for d in rs)
+                wrong = sum(
+                    d["flag"] and (d["std"] is None or abs(d["value"] - d["true"]) > 3 * d["std"])
+                    for d in rs
+                )
+                share = 100 * inside / len(rs)
+                text = f"{share:.0f} % / {100 * certified / len(rs):.0f} %"
+                if share < 95 and certified:
+                    text = f"**{text}**"
+                out.append(text + (f" ✗{wrong}" if wrong else ""))
+            lines.append(f"| {name} | {method} | {n} | " + " | ".join(out) + " |")
+    return lines
+
+
+MC_HEADING = "## Monte Carlo coverage of the claimed σ"
+
+
+def coverage_section() -> list[str]:
+    return [
+        f"{MC_HEADING} (issue 13 item 5)",
+        "",
+        "Every condition of issue 13's table that some method certifies, 60 s paper chirp, "
+        "100 Hz, 40 000 counts: per repeat a new noise seed (100 + k) and encoder phase "
+        "(uniform in one count). Run: `.venv/bin/python bench/bench_identification.py "
+        "--coverage KEY N [FIRST]` (keys: " + ", ".join(COVERAGE_CONDITIONS) + "), one JSONL "
+        "per condition in bench/results/identification_coverage/; table: `--coverage-table "
+        "--write`. σ is the reported one, with core.identification.MODEL_MISMATCH_REL_STD "
+        "(repeats run before it existed are recomputed with it; `--without-floor` shows "
+        "them as they were). The tables above this section come from the last full run of "
+        "this bench, before that floor: their σ lack it.",
+        "",
+        *coverage_table(),
+    ]
+
+
 def derivative_rows() -> list[str]:
     dt = 0.01
     rows = []
@@ -273,6 +421,26 @@ def derivative_rows() -> list[str]:
 
 
 def main() -> int:
+    import sys
+
+    args = sys.argv[1:]
+    if args[:1] == ["--coverage"]:  # one condition's Monte Carlo, appended to the JSONL
+        key, repeats = args[1], int(args[2]) if len(args) > 2 else 40
+        first = int(args[3]) if len(args) > 3 else 0
+        coverage_repeats(key, repeats, first)
+        return 0
+    if args[:1] == ["--coverage-table"]:
+        table = coverage_table(floor="--without-floor" not in args)
+        print("\n".join(table))
+        if "--write" in args:  # the Monte Carlo section of RESULTS, the rest kept as it is
+            text = RESULTS.read_text(encoding="utf-8")
+            start = text.index(MC_HEADING)
+            end = text.find("\n## ", start + len(MC_HEADING))
+            section = "\n".join([*coverage_section(), ""])
+            RESULTS.write_text(
+                text[:start] + section + (text[end:] if end >= 0 else ""), encoding="utf-8"
+            )
+        return 0
     lines = [
         "# Identification benchmark",
         "",
@@ -335,10 +503,15 @@ def main() -> int:
         "",
         *real_rig_rows(),
         "",
-        f"## Monte Carlo coverage of the claimed σ ({repeats} repeats: noise seed and encoder "
-        "phase)",
-        "",
-        *coverage_rows(repeats),
+        *(
+            coverage_section()
+            if any(COVERAGE_DIR.glob("*.jsonl"))
+            else [
+                f"{MC_HEADING} ({repeats} repeats: noise seed and encoder phase)",
+                "",
+                *coverage_rows(repeats),
+            ]
+        ),
     ]
     lines += [
         "",

@@ -91,6 +91,14 @@ WELL_DETERMINED_REL_ERROR = 0.02
 # simulated rig); a one-sample angle delay gives 4.6. Above this ratio no parameter is
 # reported well determined, whatever the method.
 MODEL_ADEQUACY_LIMIT = 3.0
+MODEL_MISMATCH_REL_STD = 1e-3
+"""A floor on every reported σ of ``J_eq, β'_eq, β_s, f±`` (relative, 1 σ, in quadrature):
+how closely the model reproduces a rig integrated apart from it. Measured by
+bench/bench_identification.py's Monte Carlo against core.rig_sim: output-error's β_s scatters
+by 0.08 % over noise seeds and encoder phases whatever the excitation, where on a strongly
+excited run (the 12 V clipped chirp) its curvature σ and self-check give 0.02 %: the truth
+was within 3 σ in 21 % of the repeats. Neither the Newey-West σ nor the self-check (which
+simulates with the model itself) can see this."""
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -1895,10 +1903,11 @@ def assess(
 ) -> MethodResult:
     """Honest standard errors, and the well-determined flag of every parameter with its reason.
 
-    * ``std`` becomes ``sqrt(σ_stat² + bias²)``: the statistical standard error (Newey-West)
-      assumes the equation exact; the self-check bias measures how far the method is from
-      that at this excitation, rate and sensor, and belongs in its uncertainty
-      (``fit["statistical_std_*"]`` keeps the first);
+    * ``std`` becomes ``sqrt(σ_stat² + (t₃/3 · self-check rms)² + (MODEL_MISMATCH_REL_STD ·
+      value)²)``: the statistical standard error (Newey-West) assumes the equation exact;
+      the self-check measures how far the method is from that at this excitation, rate and
+      sensor, the floor how far the model is from an independently integrated rig; all
+      belong in its uncertainty (``fit["statistical_std_*"]`` keeps the first);
     * a parameter is well determined when ``|bias| + 2 σ_stat + |unconverged|`` is below 2 %
       of its value (1 ms for the delay), the delay was fitted by this method, and the model
       is adequate (output-error residual ≤ :data:`MODEL_ADEQUACY_LIMIT` × the noise floor).
@@ -1909,7 +1918,8 @@ def assess(
         [result.fit.get(f"self_check_rms_{name}", math.nan) for name in PARAMETER_NAMES]
     )
     spread = SELF_CHECK_T_FACTOR * np.where(np.isfinite(spread), spread, 0.0)
-    honest = np.sqrt(stat**2 + spread**2)
+    floor = MODEL_MISMATCH_REL_STD * np.abs(np.asarray(result.p, dtype=float))
+    honest = np.sqrt(stat**2 + spread**2 + floor**2)
     fit = dict(result.fit)
     for name, value in zip(PARAMETER_NAMES, stat, strict=True):
         fit[f"statistical_std_{name}"] = float(value)
@@ -1984,7 +1994,9 @@ def assess(
         + (SELF_CHECK_T_FACTOR * result.fit.get("self_check_rms_delay", 0.0)) ** 2
         * np.array([0, 1])
     )
-    friction_cov = np.asarray(result.friction_cov, dtype=float) + np.diag(friction_spread**2)
+    friction_cov = np.asarray(result.friction_cov, dtype=float) + np.diag(
+        friction_spread**2 + np.array([floor[2] ** 2, 0.0])  # f± = β_s ± Δ_s inherit β_s's
+    )
     return replace(
         result,
         std=honest,

@@ -223,6 +223,13 @@ def test_identification_runs_shows_results_and_applies(page: Page, api: httpx.Cl
     expect(page.locator("#params-provenance")).to_contain_text("lsq")
     prov = api.get("/api/parameters").json()["provenance"]
     assert prov["source"] == "identification" and prov["method"] == "lsq"
+    # issue 13: the applied set's friction by direction and delay are shown with it
+    applied = api.get("/api/parameters").json()
+    for key in ("coulomb_pos_nm", "coulomb_neg_nm"):
+        expect(page.locator(f"#params-table tr[data-param='{key}']")).to_contain_text(
+            f"{applied[key]:.4g}"[:4]
+        )
+    expect(page.locator("#params-table tr[data-param='delay_ms']")).to_contain_text("ms")
 
 
 @pytest.mark.slow
