@@ -54,6 +54,7 @@ CONTROLLERS.register(
             "dob_order",
             "output_limit_v",
             "horizon_samples",
+            "velocity_feedback",
         ),
     ),
     label="Transparency (DOB + model inversion)",

@@ -79,6 +79,12 @@ class TransparencyGains:
         ``N``: the inversion aims the bar ``N`` samples ahead with the voltage held over them
         (1 = the one-step inversion). A longer horizon asks less of one sample: a softer,
         better-damped loop that tolerates a sample of unmodelled delay (docs/haptic.md).
+    velocity_feedback : float
+        ``κ``: the inversion's implicit feedback on the bar's velocity error relative to the
+        exact (deadbeat) one, 0..3 (1 = the exact inversion, today's behaviour). The inversion
+        cancels ``a_ω θ̂̇`` whole; ``κ ≠ 1`` adds ``(1 − κ) a_ω (θ̂̇ − δ̇)``: less (κ < 1) or
+        more (κ > 1) damping of the velocity error than deadbeat. Explored against one extra
+        sample of delay (bench/results/haptic.md, docs/haptic.md) [-].
     """
 
     tracking_time_constant_s: float
@@ -86,6 +92,7 @@ class TransparencyGains:
     dob_order: int
     output_limit_v: float
     horizon_samples: int = 1
+    velocity_feedback: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("tracking_time_constant_s", "dob_bandwidth_hz", "output_limit_v"):
@@ -106,6 +113,11 @@ class TransparencyGains:
                 f"TransparencyGains.horizon_samples must be an integer 1..{MAX_HORIZON_SAMPLES}, "
                 f"got {h!r}"
             )
+        k = self.velocity_feedback
+        if isinstance(k, bool) or not isinstance(k, int | float) or not 0.0 <= k <= 3.0:
+            raise ValueError(
+                f"TransparencyGains.velocity_feedback must be a number in [0, 3], got {k!r}"
+            )
 
     def as_dict(self) -> dict[str, float]:
         return {
@@ -114,6 +126,7 @@ class TransparencyGains:
             "dob_order": self.dob_order,
             "output_limit_v": self.output_limit_v,
             "horizon_samples": self.horizon_samples,
+            "velocity_feedback": self.velocity_feedback,
         }
 
 
@@ -332,7 +345,9 @@ def transparency_step(
     ``u_k = sat([θ* − a_N · ẑ_k] / b_N)`` (horizon ``N``; ``N = 1``: ``a_1`` the θ row of
     ``Ad``, ``b_1 = b_θ``), with ``θ* = δ_{k+N|k} − λ^N (δ_k − θ̂_k)`` moved towards ``θ̂_k``
     by ``deadband_rad`` (0 within it); ``δ_{k+N|k} = δ_k + N (δ_{k+1|k} − δ_k)`` (exact for
-    ``N = 1``; the bike's motion is slow against ``N`` samples).
+    ``N = 1``; the bike's motion is slow against ``N`` samples). With ``κ < 1``
+    (``velocity_feedback``) ``(1 − κ) a_ω (θ̂̇_k − δ̇_k)`` is added to the bracket, ``a_ω`` the
+    velocity entry of ``a_N`` and ``δ̇_k = (δ_{k+1|k} − δ_k)/dt`` the reference's rate.
     """
     z_bar = c.Ad @ s.z_hat + c.bd * voltage_prev_v
     z_hat = z_bar + c.gain @ (np.array([angle_rad, current_a]) - c.C @ z_bar)
@@ -344,7 +359,11 @@ def transparency_step(
     # torque estimate would read that current as a rider torque, steering the bike).
     step = target - z_hat[Z_THETA]
     target = z_hat[Z_THETA] + math.copysign(max(abs(step) - c.deadband_rad, 0.0), step)
-    unsaturated = (target - float(c.theta_row_ahead @ z_hat)) / c.theta_per_volt_ahead
+    kept = _velocity_error_weight(c)
+    reference_rate = (reference_next_rad - reference_rad) / c.dt
+    unsaturated = (
+        target - float(c.theta_row_ahead @ z_hat) + kept * (z_hat[Z_OMEGA] - reference_rate)
+    ) / c.theta_per_volt_ahead
     limit = c.gains.output_limit_v
     voltage = min(max(unsaturated, -limit), limit)
     return TransparencyState(z_hat), TransparencyOutputs(
@@ -352,6 +371,11 @@ def transparency_step(
         disturbance_nm=float(z_hat[Z_DIST]),
         velocity_rad_s=float(z_hat[Z_OMEGA]),
     )
+
+
+def _velocity_error_weight(c: TransparencyController) -> float:
+    """``(1 − κ) a_ω``: the part of the inversion's velocity term given back [rad/(rad/s)]."""
+    return (1.0 - c.gains.velocity_feedback) * float(c.theta_row_ahead[Z_OMEGA])
 
 
 def linear_realization(
@@ -372,9 +396,13 @@ def linear_realization(
     N, b_N, lam_N = c.horizon_samples, c.theta_per_volt_ahead, c.decay**c.horizon_samples
     g = -np.array(c.theta_row_ahead, dtype=float)
     g[Z_THETA] += lam_N
+    kept = _velocity_error_weight(c)
+    g[Z_OMEGA] += kept
     g /= b_N
     C_c = (g @ A_c).reshape(1, n)
     D_c = (g @ B_c).reshape(1, 5)
     D_c[0, 3] += (1.0 - N - lam_N) / b_N
     D_c[0, 4] += N / b_N
+    D_c[0, 3] += kept / (c.dt * b_N)  # − kept · δ̇_k, δ̇_k = (δ_{k+1|k} − δ_k)/dt
+    D_c[0, 4] -= kept / (c.dt * b_N)
     return A_c, B_c, C_c, D_c

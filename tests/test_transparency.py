@@ -3,6 +3,8 @@ realizations against the step functions, registry, and the console in RUN on the
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -95,10 +97,12 @@ def test_horizon_n_voltage_lands_the_bar_n_samples_ahead(horizon):
     assert c.stiffness_v_per_rad == pytest.approx((1 - lam_n) / c.theta_per_volt_ahead)
 
 
-@pytest.mark.parametrize("horizon", [1, 2, 3])
-def test_linear_realization_equals_the_step_function(horizon):
+@pytest.mark.parametrize(("horizon", "velocity_feedback"), [(1, 1.0), (2, 1.0), (3, 1.0),
+                                                           (1, 0.3), (2, 1.7)])
+def test_linear_realization_equals_the_step_function(horizon, velocity_feedback):
     rng = np.random.default_rng(1)
-    c = tr.design_transparency(PLANT, DT, tr.TransparencyGains(0.005, 8.0, 2, 1e9, horizon))
+    gains = tr.TransparencyGains(0.005, 8.0, 2, 1e9, horizon, velocity_feedback)
+    c = tr.design_transparency(PLANT, DT, gains)
     A, B, C, D = tr.linear_realization(c)
     s = tr.transparency_initial_state(c, 0.0, 0.0)
     xi = s.z_hat.copy()
@@ -132,6 +136,9 @@ def test_gains_are_validated():
             tr.TransparencyGains(0.01, 8.0, 2, 24.0, bad)
     with pytest.raises(ValueError, match="dob_order"):
         tr.TransparencyGains(0.01, 8.0, 3, 24.0)
+    for bad in (-0.1, 3.5, math.nan, True):
+        with pytest.raises(ValueError, match="velocity_feedback"):
+            tr.TransparencyGains(0.01, 8.0, 2, 24.0, 1, bad)
     with pytest.raises(ValueError, match="non-negative"):
         tr.TransparencyGains(-0.01, 8.0, 2, 24.0)
     with pytest.raises(ValueError, match="must be > 0"):

@@ -108,6 +108,7 @@ def controller_from_settings(settings: Any) -> tuple[str, tr.TransparencyGains]:
         dob_order=c.dob_order,
         output_limit_v=c.output_limit_v,
         horizon_samples=c.horizon_samples,
+        velocity_feedback=c.velocity_feedback,
     )
     return c.kind, gains
 

@@ -43,6 +43,9 @@ class ControllerView(sc.View):
     dob_order: int
     output_limit_v: float
     horizon_samples: int = Field(description="the inversion's horizon N [samples]")
+    velocity_feedback: float = Field(
+        1.0, description="share κ of the inversion's deadbeat velocity feedback kept"
+    )
     stiffness_v_per_rad: float = Field(description="transparency: feedback on δ − θ_h")
     closed_loop_poles: list[sc.Pole] = Field(
         description="the whole loop: controller, torque estimator, bike (nominal plant)"
@@ -60,6 +63,9 @@ class ControllerUpdate(sc.Body):
     dob_order: int | None = Field(None, ge=1, le=2, description="1: constant, 2: ramp")
     output_limit_v: float | None = Field(None, gt=0.0, le=1000.0, allow_inf_nan=False)
     horizon_samples: int | None = Field(None, ge=1, le=10, description="inversion horizon N")
+    velocity_feedback: float | None = Field(
+        None, ge=0.0, le=3.0, allow_inf_nan=False, description="κ: velocity feedback, 1 = exact"
+    )
 
 
 def transparency_figure(console: Console, window_s: float = TRANSPARENCY_WINDOW_S) -> Transparency:
