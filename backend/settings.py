@@ -136,6 +136,7 @@ class ControllerSettings(_Section):
     output_limit_v: float = Field(24.0, gt=0.0)
     horizon_samples: int = Field(1, ge=1, le=10)
     velocity_feedback: float = Field(1.0, ge=0.0, le=3.0)
+    command_smoothing: float = Field(0.0, ge=0.0, lt=1.0)
 
 
 class ObserverSettings(_Section):

@@ -26,27 +26,33 @@ import platform
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from backend.report import haptic as hs
-from backend.settings import load_settings
+from backend.settings import Settings, load_settings
 from core import haptic_analysis as ha
 
 RESULTS = Path(__file__).resolve().parent / "results" / "haptic.md"
 SPEEDS = (20.0, 8.0)
 SWEEP_SPEEDS = (2.0, 4.0, 8.0, 20.0, 30.0, 40.0, 45.0, 50.0, 60.0)
-# (horizon N, T_e, f_d, DOB order): the shipped design first, then the best of the scan
+# (horizon N, T_e, f_d, DOB order, velocity feedback κ, command smoothing α): the shipped
+# design first, then the best of the scans (the last three: Nelder–Mead minima of the worst
+# |z| with one extra sample over the coarse grid, /tmp scripts, docs/haptic.md)
 TRADE_OFF = (
-    (1, 0.005, 8.0, 2),
-    (1, 0.005, 12.0, 1),
-    (1, 0.01, 8.0, 2),
-    (1, 0.0, 10.0, 2),
-    (2, 0.0, 8.0, 2),
-    (2, 0.0, 12.0, 1),
-    (3, 0.005, 16.0, 1),
+    (1, 0.005, 8.0, 2, 1.0, 0.0),
+    (1, 0.005, 12.0, 1, 1.0, 0.0),
+    (1, 0.01, 8.0, 2, 1.0, 0.0),
+    (1, 0.0, 10.0, 2, 1.0, 0.0),
+    (2, 0.0, 8.0, 2, 1.0, 0.0),
+    (2, 0.0, 12.0, 1, 1.0, 0.0),
+    (3, 0.005, 16.0, 1, 1.0, 0.0),
+    (2, 0.0059, 12.1, 1, 0.47, 0.0),
+    (1, 0.004, 9.6, 1, 0.9, 0.31),
+    (2, 0.0179, 1.0, 1, 0.25, 0.0),
 )
 
 
@@ -62,7 +68,47 @@ def verdict(ok: bool) -> str:
     return "yes" if ok else "**no**"
 
 
+def trade_off_rows(settings: Settings, rows: tuple[tuple[Any, ...], ...]) -> list[str]:
+    """One table row per design of ``rows`` (see TRADE_OFF)."""
+    lines = []
+    f_hz = np.linspace(0.05, 6.0, 600)
+    for n_h, te, fd, order, kappa, alpha in rows:
+        tuned = settings.model_copy(
+            update={
+                "controller": settings.controller.model_copy(
+                    update={
+                        "horizon_samples": n_h,
+                        "tracking_time_constant_s": te,
+                        "dob_bandwidth_hz": fd,
+                        "dob_order": order,
+                        "velocity_feedback": kappa,
+                        "command_smoothing": alpha,
+                    }
+                )
+            }
+        )
+        r = hs.step_case(tuned, "transparent", 20.0)
+        bws = [
+            hs.bandwidth_hz(f_hz, hs.bode(tuned, "transparent", v, f_hz)) for v in SPEEDS
+        ]
+        grid = hs.robustness_grid(tuned, "transparent", SPEEDS)
+        bad0 = sum(not p.stability.stable for p in grid if p.delay_samples == 0)
+        delayed = [p for p in grid if p.delay_samples == 1]
+        bad1 = sum(not p.stability.stable for p in delayed)
+        worst1 = max(p.stability.rig_radius for p in delayed)
+        lines.append(
+            f"| {n_h} | {te:g} | {fd:g} | {order} | {kappa:g} | {alpha:g} | "
+            f"{pct(r.rms_share)} | {mrad(r.peak_rad)} | "
+            f"{bws[0]:.2f} / {bws[1]:.2f} | {bad0} | {bad1} | {worst1:.4f} |"
+        )
+    return lines
+
+
 def main() -> int:
+    if "--trade-off-rows" in sys.argv[1:]:  # only the rows of TRADE_OFF[from:], printed
+        start = int(sys.argv[sys.argv.index("--trade-off-rows") + 1])
+        print("\n".join(trade_off_rows(load_settings(), TRADE_OFF[start:])))
+        return 0
     settings = load_settings()
     t0 = time.perf_counter()
     lines = [
@@ -201,41 +247,16 @@ def main() -> int:
         "",
         "## Design trade-off (transparent): performance against the extra-delay margin",
         "",
-        "N: the inversion's horizon (`horizon_samples`), T_e, f_d, DOB order. Step at 20 m/s "
+        "N: the inversion's horizon (`horizon_samples`), T_e, f_d, DOB order, κ "
+        "(`velocity_feedback`), α (`command_smoothing`). Step at 20 m/s "
         "(nonlinear rig, τ̂ feeds the bike); bandwidth from the linear loop; pole grid as above "
         "(648 points per delay). The first row is the shipped design.",
         "",
-        "| N | T_e [s] | f_d [Hz] | order | RMS 20 m/s | peak [mrad] | bandwidth 20 / 8 m/s "
-        "[Hz] | unstable, no delay | unstable, +1 sample | worst radius, +1 sample |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| N | T_e [s] | f_d [Hz] | order | κ | α | RMS 20 m/s | peak [mrad] | bandwidth "
+        "20 / 8 m/s [Hz] | unstable, no delay | unstable, +1 sample | worst radius, +1 sample |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    f_hz = np.linspace(0.05, 6.0, 600)
-    for n_h, te, fd, order in TRADE_OFF:
-        tuned = settings.model_copy(
-            update={
-                "controller": settings.controller.model_copy(
-                    update={
-                        "horizon_samples": n_h,
-                        "tracking_time_constant_s": te,
-                        "dob_bandwidth_hz": fd,
-                        "dob_order": order,
-                    }
-                )
-            }
-        )
-        r = hs.step_case(tuned, "transparent", 20.0)
-        bws = [
-            hs.bandwidth_hz(f_hz, hs.bode(tuned, "transparent", v, f_hz)) for v in SPEEDS
-        ]
-        grid = hs.robustness_grid(tuned, "transparent", SPEEDS)
-        bad0 = sum(not p.stability.stable for p in grid if p.delay_samples == 0)
-        delayed = [p for p in grid if p.delay_samples == 1]
-        bad1 = sum(not p.stability.stable for p in delayed)
-        worst1 = max(p.stability.rig_radius for p in delayed)
-        lines.append(
-            f"| {n_h} | {te:g} | {fd:g} | {order} | {pct(r.rms_share)} | {mrad(r.peak_rad)} | "
-            f"{bws[0]:.2f} / {bws[1]:.2f} | {bad0} | {bad1} | {worst1:.4f} |"
-        )
+    lines += trade_off_rows(settings, TRADE_OFF)
     lines += [
         "",
         "## Rest: hands off, 10 s",

@@ -55,6 +55,7 @@ CONTROLLERS.register(
             "output_limit_v",
             "horizon_samples",
             "velocity_feedback",
+            "command_smoothing",
         ),
     ),
     label="Transparency (DOB + model inversion)",

@@ -125,9 +125,13 @@ def closed_loop(
     dt: float,
     hands: Hands | None = None,
     delay_samples: int = 0,
+    delayed: tuple[str, ...] = ("estimator", "controller"),
 ) -> ClosedLoop:
     """Assemble the loop (module docstring). ``plant`` is the *true* rig; the estimator and the
-    controller carry the plant they were designed for."""
+    controller carry the plant they were designed for. ``delayed`` names who reads the
+    delayed measurement (the others read it at the tick): a diagnosis of which path fails."""
+    if not set(delayed) <= {"estimator", "controller"}:
+        raise ValueError(f"delayed must name 'estimator' and/or 'controller', got {delayed!r}")
     if isinstance(delay_samples, bool) or not isinstance(delay_samples, int) or delay_samples < 0:
         raise ValueError(f"delay_samples must be a non-negative integer, got {delay_samples!r}")
     if abs(estimator.dt - dt) > 1e-12 or abs(bike.dt - dt) > 1e-12:
@@ -169,8 +173,10 @@ def closed_loop(
         buf_new = np.vstack([buf[2:], y_now])
     n_o = estimator.Ad.shape[0]
     IMC = np.eye(n_o) - estimator.gain @ estimator.C
+    y_est = y if "estimator" in delayed else y_now
+    y_ctl = y if "controller" in delayed else y_now
     xo = IMC @ (estimator.Ad @ sel("xo") + np.outer(estimator.Bd[:, 0], u_prev[0])) + (
-        estimator.gain @ y
+        estimator.gain @ y_est
     )
     tau_hat = xo[ob.O_TORQUE]
     Ab = np.asarray(bike.Ad)[:nb, :nb]
@@ -178,7 +184,7 @@ def closed_loop(
     xb = Ab @ sel("xb") + np.outer(bb, tau_hat)
     delta = c_delta @ xb
     delta_next = c_delta @ (Ab @ xb + np.outer(bb, tau_hat))
-    v = np.vstack([y, u_prev, delta, delta_next])
+    v = np.vstack([y_ctl, u_prev, delta, delta_next])
     xi_prev = sel("xi")
     xi = controller.A @ xi_prev + controller.B @ v
     u = controller.C @ xi_prev + controller.D @ v

@@ -93,6 +93,7 @@ class TransparencyGains:
     output_limit_v: float
     horizon_samples: int = 1
     velocity_feedback: float = 1.0
+    command_smoothing: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("tracking_time_constant_s", "dob_bandwidth_hz", "output_limit_v"):
@@ -113,6 +114,11 @@ class TransparencyGains:
                 f"TransparencyGains.horizon_samples must be an integer 1..{MAX_HORIZON_SAMPLES}, "
                 f"got {h!r}"
             )
+        a = self.command_smoothing
+        if isinstance(a, bool) or not isinstance(a, int | float) or not 0.0 <= a < 1.0:
+            raise ValueError(
+                f"TransparencyGains.command_smoothing must be a number in [0, 1), got {a!r}"
+            )
         k = self.velocity_feedback
         if isinstance(k, bool) or not isinstance(k, int | float) or not 0.0 <= k <= 3.0:
             raise ValueError(
@@ -127,6 +133,7 @@ class TransparencyGains:
             "output_limit_v": self.output_limit_v,
             "horizon_samples": self.horizon_samples,
             "velocity_feedback": self.velocity_feedback,
+            "command_smoothing": self.command_smoothing,
         }
 
 
@@ -364,6 +371,8 @@ def transparency_step(
     unsaturated = (
         target - float(c.theta_row_ahead @ z_hat) + kept * (z_hat[Z_OMEGA] - reference_rate)
     ) / c.theta_per_volt_ahead
+    alpha = c.gains.command_smoothing
+    unsaturated = alpha * voltage_prev_v + (1.0 - alpha) * unsaturated
     limit = c.gains.output_limit_v
     voltage = min(max(unsaturated, -limit), limit)
     return TransparencyState(z_hat), TransparencyOutputs(
@@ -405,4 +414,8 @@ def linear_realization(
     D_c[0, 4] += N / b_N
     D_c[0, 3] += kept / (c.dt * b_N)  # − kept · δ̇_k, δ̇_k = (δ_{k+1|k} − δ_k)/dt
     D_c[0, 4] -= kept / (c.dt * b_N)
+    alpha = c.gains.command_smoothing  # u_k = α u_{k−1} + (1 − α) u_inv
+    C_c = (1.0 - alpha) * C_c
+    D_c = (1.0 - alpha) * D_c
+    D_c[0, 2] += alpha
     return A_c, B_c, C_c, D_c

@@ -210,3 +210,26 @@ def test_growth_rate_of_the_linear_rig_matches_the_largest_pole():
     late = trace.voltage_v[20:60] / radius ** (k - 20)  # the growth taken out
     f_sim = np.fft.rfftfreq(600, DT)[int(np.argmax(np.abs(np.fft.rfft(late, 600))))]
     assert f_sim == pytest.approx(abs(np.angle(worst)) / (2.0 * np.pi * DT), rel=0.05)
+
+
+def test_delay_read_by_nobody_leaves_the_poles_of_the_undelayed_loop():
+    """``delayed=()``: the delay line is filled but read by no block, so the loop's poles are
+    those of the loop without delay plus the line's own (at 0); each path alone changes them."""
+    blocks = _blocks(LINEAR, "transparent")
+    common = dict(
+        plant=LINEAR,
+        estimator=blocks.estimator,
+        bike=blocks.bike,
+        controller=ctl.realization(blocks.bank, DT),
+        dt=DT,
+    )
+    base = np.sort_complex(ha.closed_loop(**common).poles)
+    unread = ha.closed_loop(**common, delay_samples=1, delayed=())
+    poles = unread.poles
+    nonzero = np.sort_complex(poles[np.abs(poles) > 1e-9])
+    np.testing.assert_allclose(nonzero, base[np.abs(base) > 1e-9], atol=1e-8)
+    for path in (("estimator",), ("controller",)):
+        one = np.sort_complex(ha.closed_loop(**common, delay_samples=1, delayed=path).poles)
+        assert not np.allclose(one, np.sort_complex(poles), atol=1e-6)
+    with pytest.raises(ValueError, match="delayed"):
+        ha.closed_loop(**common, delay_samples=1, delayed=("bike",))

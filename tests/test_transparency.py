@@ -97,11 +97,13 @@ def test_horizon_n_voltage_lands_the_bar_n_samples_ahead(horizon):
     assert c.stiffness_v_per_rad == pytest.approx((1 - lam_n) / c.theta_per_volt_ahead)
 
 
-@pytest.mark.parametrize(("horizon", "velocity_feedback"), [(1, 1.0), (2, 1.0), (3, 1.0),
-                                                           (1, 0.3), (2, 1.7)])
-def test_linear_realization_equals_the_step_function(horizon, velocity_feedback):
+@pytest.mark.parametrize(
+    ("horizon", "velocity_feedback", "smoothing"),
+    [(1, 1.0, 0.0), (2, 1.0, 0.0), (3, 1.0, 0.0), (1, 0.3, 0.0), (2, 1.7, 0.4), (1, 1.2, 0.6)],
+)
+def test_linear_realization_equals_the_step_function(horizon, velocity_feedback, smoothing):
     rng = np.random.default_rng(1)
-    gains = tr.TransparencyGains(0.005, 8.0, 2, 1e9, horizon, velocity_feedback)
+    gains = tr.TransparencyGains(0.005, 8.0, 2, 1e9, horizon, velocity_feedback, smoothing)
     c = tr.design_transparency(PLANT, DT, gains)
     A, B, C, D = tr.linear_realization(c)
     s = tr.transparency_initial_state(c, 0.0, 0.0)
@@ -139,6 +141,9 @@ def test_gains_are_validated():
     for bad in (-0.1, 3.5, math.nan, True):
         with pytest.raises(ValueError, match="velocity_feedback"):
             tr.TransparencyGains(0.01, 8.0, 2, 24.0, 1, bad)
+    for bad in (-0.1, 1.0, math.inf, True):
+        with pytest.raises(ValueError, match="command_smoothing"):
+            tr.TransparencyGains(0.01, 8.0, 2, 24.0, 1, 1.0, bad)
     with pytest.raises(ValueError, match="non-negative"):
         tr.TransparencyGains(-0.01, 8.0, 2, 24.0)
     with pytest.raises(ValueError, match="must be > 0"):

@@ -109,6 +109,7 @@ def controller_from_settings(settings: Any) -> tuple[str, tr.TransparencyGains]:
         output_limit_v=c.output_limit_v,
         horizon_samples=c.horizon_samples,
         velocity_feedback=c.velocity_feedback,
+        command_smoothing=c.command_smoothing,
     )
     return c.kind, gains
 

@@ -44,7 +44,10 @@ class ControllerView(sc.View):
     output_limit_v: float
     horizon_samples: int = Field(description="the inversion's horizon N [samples]")
     velocity_feedback: float = Field(
-        1.0, description="share κ of the inversion's deadbeat velocity feedback kept"
+        1.0, description="κ: velocity-error feedback relative to the exact inversion's"
+    )
+    command_smoothing: float = Field(
+        0.0, description="α: u_k = α u_{k−1} + (1 − α) u_inversion"
     )
     stiffness_v_per_rad: float = Field(description="transparency: feedback on δ − θ_h")
     closed_loop_poles: list[sc.Pole] = Field(
@@ -65,6 +68,9 @@ class ControllerUpdate(sc.Body):
     horizon_samples: int | None = Field(None, ge=1, le=10, description="inversion horizon N")
     velocity_feedback: float | None = Field(
         None, ge=0.0, le=3.0, allow_inf_nan=False, description="κ: velocity feedback, 1 = exact"
+    )
+    command_smoothing: float | None = Field(
+        None, ge=0.0, lt=1.0, allow_inf_nan=False, description="α: command low-pass"
     )
 
 
