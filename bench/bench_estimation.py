@@ -397,6 +397,44 @@ def issue13_rows() -> list[str]:
     return lines
 
 
+def rate_lag_rows() -> list[str]:
+    """Why the 3 Hz rider sine is tracked worse at higher rates (issue 13 item 6): the designed
+    observers on the linear plant (no friction, no noise), driven by ``τ_h = cos ωt`` in its
+    exact steady state; gain and lag of τ̂_h at 3 Hz, and the RMS error of a 5 N m sine
+    against the instantaneous torque and against its mean over the last sample (the rig
+    simulator's ``rider_torque_nm``, dt/2 old)."""
+    w = 2.0 * math.pi * 3.0
+    lines = [
+        "| estimator | rate | gain | lag [ms] | RMS vs τ(t_k) | RMS vs mean over the sample |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    A_o, _, _ = ob.augmented_model(PLANT)
+    X = np.linalg.solve(1j * w * np.eye(3) - A_o[:3, :3], A_o[:3, 3])
+    for name in ("luenberger", "kalman"):
+        for rate in (100.0, 200.0, 1000.0):
+            dt = 1.0 / rate
+            obs = _bank(dt)[name]
+            x_hat = np.zeros(4)
+            t_all, est = [], []
+            for k in range(1, round(4.0 / dt) + 1):
+                y = np.real(X[:2] * np.exp(1j * w * k * dt))
+                x_bar = obs.Ad @ x_hat
+                x_hat = x_bar + obs.gain @ (y - obs.C @ x_bar)
+                if k * dt > 1.0:
+                    t_all.append(k * dt)
+                    est.append(x_hat[3])
+            t, e = np.array(t_all), np.array(est)
+            c = np.linalg.lstsq(np.c_[np.cos(w * t), np.sin(w * t)], e, rcond=None)[0]
+            h = complex(c[0], -c[1])
+            inst = np.cos(w * t)
+            mean = (np.sin(w * t) - np.sin(w * (t - dt))) / (w * dt)
+            lines.append(
+                f"| {name} | {rate:g} Hz | {abs(h):.3f} | {-1e3 * np.angle(h) / w:.1f} | "
+                f"{5 * _rms(e - inst):.3f} | {5 * _rms(e - mean):.3f} |"
+            )
+    return lines
+
+
 def main() -> int:
     started = time.perf_counter()
     runs = scenarios()
@@ -436,6 +474,14 @@ def main() -> int:
         "N m after 0.5 s; 'stuck flagged': share of samples the Luenberger calls stuck.",
         "",
         *issue13_rows(),
+        "",
+        "Why higher rates track the 3 Hz sine worse (issue 13 item 6, still open): the same "
+        "designs on the linear plant, noise- and friction-free, in steady state at 3 Hz. The "
+        "Luenberger's dominant pair decays for T_s − dt (ObserverSpec.decay_rate), so it is "
+        "faster at 100 Hz; and the rig's true torque, averaged over the last sample, is dt/2 "
+        "old, which credits a coarse rate with lag it did not have.",
+        "",
+        *rate_lag_rows(),
     ]
     lines += [
         "",

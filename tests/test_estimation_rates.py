@@ -98,8 +98,9 @@ def test_three_hertz_rider_sine_within_1_nm():
     "lag is 11.2 / 13.0 / 14.3 ms (linear, noise- and friction-free); the same continuous "
     "poles at every rate still give 1.24 / 1.43 N m; (b) this oracle, the true torque averaged "
     "over the last sample, is dt/2 old: 4.5 ms of lag credited to 100 Hz only (linear RMS "
-    "0.41 vs it, 0.74 vs the instantaneous torque). Not quantisation noise: a 1 kHz design with "
-    "the 100 Hz tau-noise (0.2 T_s) gives 1.28.",
+    "0.41 vs it, 0.74 vs the instantaneous torque; the linear Kalman is rate-independent vs "
+    "the instantaneous torque, 0.26 / 0.26 / 0.23). Not quantisation noise: a 1 kHz design "
+    "with the 100 Hz tau-noise (0.2 T_s) gives 1.28. bench/bench_estimation.py rate_lag_rows.",
 )
 def test_three_hertz_rider_sine_no_worse_at_higher_rates():
     at = {rate: rms_after(replay(rate, 3.0, RIDER_3HZ), "luenberger") for rate in (100.0, 1000.0)}
