@@ -61,7 +61,8 @@ def test_unstable_tuning_is_refused_with_the_poles_and_nothing_changes(client):
 
 
 def test_bad_bodies_are_validation_errors(client):
-    for bad in ({"kind": "magic"}, {"dob_order": 3}, {"dob_bandwidth_hz": -1}, {"nope": 1}):
+    for bad in ({"kind": "magic"}, {"dob_order": 3}, {"dob_bandwidth_hz": -1}, {"nope": 1},
+                {"velocity_feedback": 3.5}, {"command_smoothing": 1.0}):
         r = client.put("/api/controller", json=bad)
         assert r.status_code == 422 and r.json()["code"] == "validation_error", bad
 
@@ -74,7 +75,16 @@ def test_switch_kind_and_back(client):
     r = client.put("/api/controller", json={"kind": "transparent", "dob_bandwidth_hz": 7.0})
     assert r.status_code == 200 and r.json()["dob_bandwidth_hz"] == 7.0
     assert r.json()["kind"] == "transparent"
-    client.put("/api/controller", json={"kind": "paper", "dob_bandwidth_hz": 8.0})
+    r = client.put("/api/controller", json={"velocity_feedback": 1.2, "command_smoothing": 0.1})
+    assert r.status_code == 200
+    assert (r.json()["velocity_feedback"], r.json()["command_smoothing"]) == (1.2, 0.1)
+    gains = client.app.state.console.runtime.design.bank.transparency.gains
+    assert (gains.velocity_feedback, gains.command_smoothing) == (1.2, 0.1)
+    client.put(
+        "/api/controller",
+        json={"kind": "paper", "dob_bandwidth_hz": 8.0, "velocity_feedback": 1.0,
+              "command_smoothing": 0.0},
+    )
 
 
 def test_live_transparency_figure_reads_the_ring_in_run(tmp_path):
