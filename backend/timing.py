@@ -77,6 +77,21 @@ class TimingWindow:
         )
 
 
+def enter_realtime(priority: int, what: str) -> str | None:
+    """SCHED_FIFO ``priority`` for the calling thread only (Linux applies it per thread): other
+    processes on the machine can no longer delay it. Needs root or CAP_SYS_NICE; ``priority``
+    0 does nothing. Returns why it was refused (logged), else None."""
+    if priority <= 0:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:
+        error = f"SCHED_FIFO {priority} refused: {exc}"
+        log.warning("%s stays at normal priority: %s", what, error)
+        return error
+    return None
+
+
 class PeriodicThread:
     """Calls ``tick(deadline_ns, lateness_ns)`` at absolute deadlines ``t0 + k·period``.
 
@@ -121,15 +136,7 @@ class PeriodicThread:
         return self._thread.is_alive()
 
     def _enter_realtime(self) -> None:
-        """SCHED_FIFO for this thread only (Linux applies it to the calling thread): other
-        processes on the machine can no longer delay the tick. Needs root or CAP_SYS_NICE."""
-        if self.realtime_priority <= 0:
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
-        except (AttributeError, OSError) as exc:
-            self.realtime_error = f"SCHED_FIFO {self.realtime_priority} refused: {exc}"
-            log.warning("control loop stays at normal priority: %s", self.realtime_error)
+        self.realtime_error = enter_realtime(self.realtime_priority, "control loop")
 
     def _run(self) -> None:
         self._enter_realtime()

@@ -184,10 +184,20 @@ class Row:
     ticks: list[int] = field(default_factory=list)
     failed: int = 0
     arm_failures: int = 0  # RUN not reached (REST unreachable, or a fault held): not tried
+    rearmed_paused: int = 0  # re-armed with the load lifted (then restored) before the e-stop
     lateness_p99_s: float = float("nan")
     lateness_max_s: float = float("nan")
     faults: dict[str, int] = field(default_factory=dict)
     load_stats: dict[str, Any] = field(default_factory=dict)
+
+
+def _merge_stats(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """Counters of a load restarted between trials, summed (other values: the latest)."""
+    out = dict(a)
+    for k, v in b.items():
+        summed = isinstance(v, int) and isinstance(out.get(k), int) and k != "connections"
+        out[k] = out[k] + v if summed else v
+    return out
 
 
 def quantile(values: list[float], q: float) -> float:
@@ -204,6 +214,7 @@ def measure(
     seconds: float,
     env: dict[str, str],
     probe: EStopProbe,
+    rearm_paused: bool = False,
 ) -> Row:
     row = Row(name)
     with tempfile.TemporaryDirectory(prefix="bench-safety-") as tmp:
@@ -225,11 +236,21 @@ def measure(
                         try:
                             srv.to_run()
                         except RuntimeError:
-                            row.arm_failures += 1
-                            done += 1
-                            if row.arm_failures >= 3:
-                                break
-                            continue
+                            if rearm_paused and load is not None:
+                                # the load keeps REST out (slowloris at the cap: by design only
+                                # the listener gets through): lift it, re-arm, bring it back
+                                row.load_stats = _merge_stats(row.load_stats, load.stats())
+                                load.stop()
+                                srv.to_run()
+                                load = make_load(srv.url)
+                                load.start()
+                                row.rearmed_paused += 1
+                            else:
+                                row.arm_failures += 1
+                                done += 1
+                                if row.arm_failures >= 3:
+                                    break
+                                continue
                     time.sleep(0.2)  # some RUN ticks under the load before the stop
                     res = probe.estop(srv.estop_url)
                     done += 1
@@ -240,7 +261,7 @@ def measure(
                         row.failed += 1
             finally:
                 if load is not None:
-                    row.load_stats = load.stats()
+                    row.load_stats = _merge_stats(row.load_stats, load.stats())
                     load.stop()
             samples = srv.samples_since(seq0)
             late = [s["lateness_s"] for s in samples if s["lateness_s"] is not None]
@@ -419,7 +440,9 @@ def table(rows: list[Row]) -> list[str]:
         faults = ", ".join(f"{k} ×{v}" for k, v in r.faults.items()) or "none"
         lines.append(
             f"| {r.load} | {r.detail} | {len(r.rtt_s)} ok, {r.failed} failed"
-            f"{f', {r.arm_failures} trials not re-armed' if r.arm_failures else ''} | "
+            f"{f', {r.arm_failures} trials not re-armed' if r.arm_failures else ''}"
+            f"{f', {r.rearmed_paused} re-armed with the load lifted' if r.rearmed_paused else ''}"
+            " | "
             f"{quantile(ms, 0.5):.1f} / {quantile(ms, 0.99):.1f} / {worst:.1f} | "
             f"{ticks} | {1000 * r.lateness_p99_s:.2f} / {1000 * r.lateness_max_s:.1f} | {faults} |"
         )
@@ -451,7 +474,9 @@ def main() -> int:
             continue
         print(f"load {name} ...", flush=True)
         try:
-            row = measure(name, make, args.trials, args.seconds, env, probe)
+            row = measure(
+                name, make, args.trials, args.seconds, env, probe, name.startswith("half-open")
+            )
         except Exception as exc:  # one load that cannot run must not lose the others' rows
             row = Row(name, load_stats={"error": f"{type(exc).__name__}: {exc}"})
         row.detail = detail
@@ -504,8 +529,29 @@ def main() -> int:
     text = "\n".join(out) + "\n"
     print(text)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    if args.only:  # a partial run: its rows go into the last full run's file, marked
+        text = _merged_into(RESULTS.read_text() if RESULTS.exists() else text, rows)
     RESULTS.write_text(text)
     return 0
+
+
+def _merged_into(previous: str, rows: list[Row]) -> str:
+    """The previous results with the rows of ``rows`` replaced (or added), each marked with
+    when it was rerun."""
+    stamp = time.strftime("%H:%M UTC", time.gmtime())
+    fresh = {r.load: line for r, line in zip(rows, table(rows)[2:], strict=True)}
+    lines = previous.splitlines()
+    for i, line in enumerate(lines):
+        name = line.split("|")[1].strip() if line.startswith("| ") else None
+        if name in fresh:
+            cells = fresh.pop(name).split(" | ")
+            cells[1] += f" (rerun {stamp}, load {os.getloadavg()[0]:.1f})"
+            lines[i] = " | ".join(cells)
+    last_row = max(i for i, line in enumerate(lines) if line.startswith("| "))
+    for line in fresh.values():
+        last_row += 1
+        lines.insert(last_row, line)
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

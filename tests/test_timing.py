@@ -63,3 +63,53 @@ def test_a_stall_skips_deadlines_instead_of_bursting() -> None:
     assert deadlines[5] == 8 * period  # 6 and 7 were missed
     assert all(b - a >= period for a, b in itertools.pairwise(deadlines))
     assert timing.overruns == 1 and timing.missed_cycles == 2
+
+
+def test_enter_realtime_asks_fifo_for_the_calling_thread_and_says_why_when_refused(monkeypatch):
+    import os
+
+    from backend import timing
+
+    calls = []
+    monkeypatch.setattr(
+        os,
+        "sched_setscheduler",
+        lambda pid, policy, p: calls.append((pid, policy, p.sched_priority)),
+    )
+    assert timing.enter_realtime(0, "x") is None and calls == []  # 0: normal scheduling
+    assert timing.enter_realtime(49, "x") is None
+    assert calls == [(0, os.SCHED_FIFO, 49)]  # pid 0: the calling thread
+
+    def refuse(*_):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    assert (
+        timing.enter_realtime(49, "x") == "SCHED_FIFO 49 refused: [Errno 1] Operation not permitted"
+    )
+
+
+def test_the_estop_listener_thread_asks_its_own_priority(monkeypatch, make_lockstep):
+    import socket
+
+    from backend.api import estop_listener
+
+    asked = []
+    ready = threading.Event()
+
+    def record(priority, what):
+        asked.append((priority, what, threading.current_thread().name))
+        ready.set()
+        return "refused here"
+
+    monkeypatch.setattr(estop_listener, "enter_realtime", record)
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    listener = estop_listener.EStopListener(make_lockstep(), sock, realtime_priority=49)
+    listener.start()
+    try:
+        assert ready.wait(10)
+    finally:
+        listener.stop()
+    assert asked == [(49, "e-stop listener", "estop-listener")]
+    assert listener.realtime_error == "refused here"

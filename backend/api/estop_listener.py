@@ -31,6 +31,7 @@ from typing import Any
 
 from backend.console import Console
 from backend.control.telemetry import Mode
+from backend.timing import enter_realtime
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +69,13 @@ class EStopListener:
         io_timeout_s: float = 2.0,
         confirm_timeout_s: float = 0.5,
         clock: Any = time.monotonic,
+        realtime_priority: int = 0,
     ) -> None:
         self._console = console
+        # SCHED_FIFO for this thread (below the loop's): under host load a request that has
+        # arrived is read at once, not after the other processes' time slices
+        self.realtime_priority = realtime_priority
+        self.realtime_error: str | None = None
         self._sock = sock
         self._max_connections = max_connections
         self._io_timeout_s = io_timeout_s
@@ -102,6 +108,7 @@ class EStopListener:
 
     # ------------------------------------------------------------------ the thread
     def _serve(self) -> None:
+        self.realtime_error = enter_realtime(self.realtime_priority, "e-stop listener")
         sel = selectors.DefaultSelector()
         sel.register(self._sock, selectors.EVENT_READ)
         try:

@@ -133,7 +133,10 @@ def run(args: argparse.Namespace) -> int:
         estop_sock.close()
         raise UsageError(f"cannot start the console: {exc}") from None
     app = create_app(console)
-    listener = EStopListener(console, estop_sock)
+    # one below the loop's SCHED_FIFO priority (0 = normal scheduling, as the loop)
+    listener = EStopListener(
+        console, estop_sock, realtime_priority=max(0, settings.loop.realtime_priority - 1)
+    )
     listener.start()  # before the loop's first tick: the stop works from the start
     app.state.estop_port = listener.port
     port = sock.getsockname()[1]
