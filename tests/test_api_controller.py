@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from lockstep import lockstep_console, run_ticks
 
 from backend.api import create_app
 from backend.api.routes.controller import transparency_figure
@@ -60,7 +61,8 @@ def test_unstable_tuning_is_refused_with_the_poles_and_nothing_changes(client):
 
 
 def test_bad_bodies_are_validation_errors(client):
-    for bad in ({"kind": "magic"}, {"dob_order": 3}, {"dob_bandwidth_hz": -1}, {"nope": 1}):
+    for bad in ({"kind": "magic"}, {"dob_order": 3}, {"dob_bandwidth_hz": -1}, {"nope": 1},
+                {"velocity_feedback": 3.5}, {"command_smoothing": 1.0}):
         r = client.put("/api/controller", json=bad)
         assert r.status_code == 422 and r.json()["code"] == "validation_error", bad
 
@@ -73,26 +75,29 @@ def test_switch_kind_and_back(client):
     r = client.put("/api/controller", json={"kind": "transparent", "dob_bandwidth_hz": 7.0})
     assert r.status_code == 200 and r.json()["dob_bandwidth_hz"] == 7.0
     assert r.json()["kind"] == "transparent"
-    client.put("/api/controller", json={"kind": "paper", "dob_bandwidth_hz": 8.0})
+    r = client.put("/api/controller", json={"velocity_feedback": 1.2, "command_smoothing": 0.1})
+    assert r.status_code == 200
+    assert (r.json()["velocity_feedback"], r.json()["command_smoothing"]) == (1.2, 0.1)
+    gains = client.app.state.console.runtime.design.bank.transparency.gains
+    assert (gains.velocity_feedback, gains.command_smoothing) == (1.2, 0.1)
+    client.put(
+        "/api/controller",
+        json={"kind": "paper", "dob_bandwidth_hz": 8.0, "velocity_feedback": 1.0,
+              "command_smoothing": 0.0},
+    )
 
 
 def test_live_transparency_figure_reads_the_ring_in_run(tmp_path):
     """Lockstep console in RUN under a rider step: the figure is the RMS of δ − θ_h over the
     RUN samples of the window, computed from the ring on the reader's side."""
-    settings = load_settings(paths={"data_dir": tmp_path}, controller={"kind": "transparent"})
-    console = Console(settings, lockstep=True, with_viewer=False)
+    console = lockstep_console(tmp_path, controller={"kind": "transparent"})
     try:
-        for _ in range(20):
-            console.rig.advance()
-            console.runtime.tick()
+        run_ticks(console, 20, operator=False)
         assert transparency_figure(console).samples == 0  # IDLE: nothing to say
         console.heartbeat("test")
         console.arm()
         console.set_rider(RiderProfile("step", torque_nm=10.0))
-        for _ in range(300):
-            console.heartbeat("test")
-            console.rig.advance()
-            console.runtime.tick()
+        run_ticks(console, 300)
         fig = transparency_figure(console, window_s=2.0)
         ring = console.runtime.ring
         samples = ring.read_since(ring.latest().seq - 200, limit=200).samples
@@ -100,5 +105,41 @@ def test_live_transparency_figure_reads_the_ring_in_run(tmp_path):
         assert fig.samples == len(err) == 200
         assert fig.rms_rad == pytest.approx(math.sqrt(np.mean(np.square(err))))
         assert fig.rms_rad < 0.05 * fig.swing_rad + 1e-3  # transparent: a few % of the swing
+    finally:
+        console.stop()
+
+
+def test_a_speed_that_would_destabilise_the_loop_is_refused_with_the_poles(tmp_path):
+    """PUT /api/speed runs the whole-loop check like a gain change: the bike is part of the
+    loop. At 60 m/s the weave, seen by the bike through the estimator's lag, grows with a stiff
+    grip for both controllers (bench/results/haptic.md, speed sweep); 30 m/s holds."""
+    settings = load_settings(paths={"data_dir": tmp_path}, controller={"kind": "transparent"})
+    console = Console(settings, lockstep=True, with_viewer=False)
+    try:
+        with TestClient(create_app(console), base_url="http://127.0.0.1") as c:
+            for kind in ("transparent", "paper"):
+                assert c.put("/api/controller", json={"kind": kind}).status_code == 200
+                before = console.runtime.design
+                r = c.put("/api/speed", json={"speed_m_s": 60.0})
+                assert r.status_code == 422, r.text
+                body = r.json()
+                assert body["code"] == "unstable_loop" and "60 m/s" in body["message"]
+                radii = [p["abs"] for p in body["closed_loop_poles"]]
+                assert max(radii) > 1.0
+                assert console.runtime.design is before  # nothing changed
+                assert console.runtime.design.bike.speed_m_s == 20.0
+                r = c.put("/api/speed", json={"speed_m_s": 30.0})
+                assert r.status_code == 200 and r.json() == {"speed_m_s": 30.0}
+                assert console.runtime.design.bike.speed_m_s == 30.0
+                assert console.loop_verdict().stable
+                assert c.put("/api/speed", json={"speed_m_s": 20.0}).status_code == 200
+            # a vehicle switch changes the bike too: the bicycle at 8 m/s with the
+            # transparent controller and a stiff grip oscillates, refused the same way
+            assert c.put("/api/controller", json={"kind": "transparent"}).status_code == 200
+            assert c.put("/api/speed", json={"speed_m_s": 8.0}).status_code == 200
+            r = c.put("/api/vehicle", json={"vehicle": "whipple"})
+            assert r.status_code == 422 and r.json()["code"] == "unstable_loop", r.text
+            assert console.vehicle_name == "sharp1971"
+            assert console.runtime.design.bike.vehicle == "sharp1971"
     finally:
         console.stop()

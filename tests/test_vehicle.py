@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from lockstep import run_ticks as run
 from scipy.linalg import expm
 from scipy.optimize import brentq
 from test_sharp_model import (
@@ -116,24 +117,8 @@ def test_the_registry_lists_both_vehicles_for_settings_api_and_dashboard():
 
 
 @pytest.fixture
-def bicycle(tmp_path):
-    settings = load_settings(
-        paths={"data_dir": tmp_path},
-        bike={"vehicle": "whipple", "speed_m_s": 5.0},
-        rig={"simulated_stale_after_periods": 3, "sim_drive_watchdog_periods": 3},
-    )
-    c = Console(settings, lockstep=True, with_viewer=False)
-    yield c
-    c.stop()
-
-
-def run(c: Console, n: int) -> list:
-    out = []
-    for _ in range(n):
-        c.heartbeat("test")
-        c.rig.advance()
-        out.append(c.runtime.tick())
-    return out
+def bicycle(make_lockstep):
+    return make_lockstep(real_watchdogs=True, bike={"vehicle": "whipple", "speed_m_s": 5.0})
 
 
 def test_haptic_loop_runs_the_bicycle_tick_by_tick(bicycle):
@@ -209,12 +194,24 @@ def test_vehicle_switch_refused_while_armed_and_eigenvalues_follow_the_speed(bic
     assert c.runtime.design.bike.vehicle == "whipple" and c.vehicle_name == "whipple"
     c.disarm()
     run(c, 2)
+    applied = []
     for speed in (2.0, 4.5, 6.0, 8.0):
-        c.set_speed(speed)
-        run(c, 1)
-        model = c.runtime.design.bike
+        before = c.runtime.design.bike
+        try:
+            c.set_speed(speed)
+        except ConsoleError as exc:
+            # the whole-loop check (issue 12): with a stiff grip the paper's loop oscillates
+            # on the slow bicycle; refused, nothing changed; the model it refused is checked
+            assert exc.code == "unstable_loop", exc
+            assert c.runtime.design.bike is before
+            model = c._bike("whipple", speed)
+        else:
+            run(c, 1)
+            model = c.runtime.design.bike
+            applied.append(speed)
         lam = np.log(np.linalg.eigvals(model.Ad[:4, :4]).astype(complex)) / DT
         np.testing.assert_allclose(np.sort_complex(lam), _benchmark_eigenvalues(speed), atol=1e-6)
+    assert 8.0 in applied
     with pytest.raises(ConsoleError, match="within"):
         c.set_speed(40.0)  # beyond the bicycle model's 30 m/s
     assert c.set_vehicle("sharp1971") == ("sharp1971", 8.0)
