@@ -88,9 +88,7 @@ def trade_off_rows(settings: Settings, rows: tuple[tuple[Any, ...], ...]) -> lis
             }
         )
         r = hs.step_case(tuned, "transparent", 20.0)
-        bws = [
-            hs.bandwidth_hz(f_hz, hs.bode(tuned, "transparent", v, f_hz)) for v in SPEEDS
-        ]
+        bws = [hs.bandwidth_hz(f_hz, hs.bode(tuned, "transparent", v, f_hz)) for v in SPEEDS]
         grid = hs.robustness_grid(tuned, "transparent", SPEEDS)
         bad0 = sum(not p.stability.stable for p in grid if p.delay_samples == 0)
         delayed = [p for p in grid if p.delay_samples == 1]
@@ -236,9 +234,7 @@ def main() -> int:
         for speed in SWEEP_SPEEDS:
             blocks = hs.loop_blocks(settings, kind, speed)
             verdicts = []
-            for k, c, jh in itertools.product(
-                hs.HAND_STIFFNESS, hs.HAND_DAMPING, hs.HAND_INERTIA
-            ):
+            for k, c, jh in itertools.product(hs.HAND_STIFFNESS, hs.HAND_DAMPING, hs.HAND_INERTIA):
                 loop, ideal = hs.linear_loop(
                     settings, kind, speed, hands=ha.Hands(k, c, jh), blocks=blocks
                 )

@@ -86,8 +86,11 @@ def rig_model(plant: HandlebarParams, hands: Hands) -> tuple[np.ndarray, np.ndar
     J = plant.J_eq + hands.inertia_kg_m2
     A = np.array(
         [
-            [-(plant.beta_eq + hands.damping_nm_s_per_rad) / J, plant.N_1 * plant.k_t / J,
-             -hands.stiffness_nm_per_rad / J],  # eq. 11, mechanical, hands added
+            [
+                -(plant.beta_eq + hands.damping_nm_s_per_rad) / J,
+                plant.N_1 * plant.k_t / J,
+                -hands.stiffness_nm_per_rad / J,
+            ],  # eq. 11, mechanical, hands added
             [-plant.N_1 * plant.k_e / plant.L, -plant.R / plant.L, 0.0],  # eq. 11, electrical
             [1.0, 0.0, 0.0],
         ]

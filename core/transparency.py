@@ -269,8 +269,10 @@ def design_transparency(
     poles = np.linalg.eigvals((np.eye(n) - M @ C) @ Ad)
     if np.any(np.abs(poles) >= 1.0):
         raise ValueError(f"DOB error poles outside the unit circle: {poles}")
-    decay = 0.0 if gains.tracking_time_constant_s == 0.0 else math.exp(
-        -dt / gains.tracking_time_constant_s
+    decay = (
+        0.0
+        if gains.tracking_time_constant_s == 0.0
+        else math.exp(-dt / gains.tracking_time_constant_s)
     )
     bd = Bd[:, 0]
     if not bd[Z_THETA] > 0.0:

@@ -61,8 +61,14 @@ def test_unstable_tuning_is_refused_with_the_poles_and_nothing_changes(client):
 
 
 def test_bad_bodies_are_validation_errors(client):
-    for bad in ({"kind": "magic"}, {"dob_order": 3}, {"dob_bandwidth_hz": -1}, {"nope": 1},
-                {"velocity_feedback": 3.5}, {"command_smoothing": 1.0}):
+    for bad in (
+        {"kind": "magic"},
+        {"dob_order": 3},
+        {"dob_bandwidth_hz": -1},
+        {"nope": 1},
+        {"velocity_feedback": 3.5},
+        {"command_smoothing": 1.0},
+    ):
         r = client.put("/api/controller", json=bad)
         assert r.status_code == 422 and r.json()["code"] == "validation_error", bad
 
@@ -82,8 +88,12 @@ def test_switch_kind_and_back(client):
     assert (gains.velocity_feedback, gains.command_smoothing) == (1.2, 0.1)
     client.put(
         "/api/controller",
-        json={"kind": "paper", "dob_bandwidth_hz": 8.0, "velocity_feedback": 1.0,
-              "command_smoothing": 0.0},
+        json={
+            "kind": "paper",
+            "dob_bandwidth_hz": 8.0,
+            "velocity_feedback": 1.0,
+            "command_smoothing": 0.0,
+        },
     )
 
 

@@ -236,11 +236,11 @@ def test_serve_on_the_can_rig_closes_the_loop_with_the_drive_process(bus, tmp_pa
             wait_for(reset_to_idle, 15, f"IDLE before {injection}")
             assert arm() == "RUN", injection
             wait_for(
-            lambda: ctl.call("status")["state"] == "enabled",
-            5,
-            "the drive enabled",
-            lambda: (ctl.call("status"), api.get("/api/status").json()["fault"]),
-        )
+                lambda: ctl.call("status")["state"] == "enabled",
+                5,
+                "the drive enabled",
+                lambda: (ctl.call("status"), api.get("/api/status").json()["fault"]),
+            )
             before = fault_counts(api).get(code, 0)
             ctl.call("inject", **injection)
             wait_for(

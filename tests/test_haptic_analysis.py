@@ -35,9 +35,7 @@ UNSATURATED_PID = replace(pid.default_gains(), output_limit_v=1e6)
 
 def _blocks(plant, kind, speed=20.0, gains=None, pid_gains=None):
     """The blocks as the console designs them; linear tests lift the output limits."""
-    bank = ctl.design_bank(
-        kind, plant, DT, pid_gains or UNSATURATED_PID, gains or UNSATURATED
-    )
+    bank = ctl.design_bank(kind, plant, DT, pid_gains or UNSATURATED_PID, gains or UNSATURATED)
     return LoopBlocks(
         estimator=ob.design_luenberger(plant, DT, friction=fr.FrictionParams(plant.beta_s)),
         bank=bank,
@@ -109,8 +107,9 @@ def test_hands_as_spring_damper_inertia_agree_with_the_simulator():
     k, c, jh, hold = 300.0, 5.0, 0.03, 0.01
     blocks = _blocks(LINEAR, "transparent")
     sim_plant = replace(LINEAR, J_eq=LINEAR.J_eq + jh)
-    rider = RiderProfile("blocked", stiffness_nm_per_rad=k, damping_nm_s_per_rad=c,
-                         hold_angle_rad=hold)
+    rider = RiderProfile(
+        "blocked", stiffness_nm_per_rad=k, damping_nm_s_per_rad=c, hold_angle_rad=hold
+    )
     n = 120
     trace = simulate_loop(_linear_rig(sim_plant, 2.5e-5), blocks, rider, n, DT)
     hands = ha.Hands(k, c, jh)

@@ -163,8 +163,9 @@ def test_inactive_pid_tracks_the_applied_voltage_for_a_bumpless_switch():
     """While the transparency controller drives, the PID's output follows the applied voltage,
     so a switch to `paper` starts from the voltage being applied (no jump)."""
     model = hb.discretize(LINEAR, DT)
-    bank = ctl.design_bank("transparent", LINEAR, DT, pid.default_gains(),
-                           tr.default_transparency_gains())
+    bank = ctl.design_bank(
+        "transparent", LINEAR, DT, pid.default_gains(), tr.default_transparency_gains()
+    )
     paper = ctl.ControllerBank("paper", bank.pid, bank.transparency)
     x, s, u = np.zeros(3), ctl.controller_initial(bank, 0.0, 0.0), 0.0
     for k in range(100):

@@ -46,9 +46,7 @@ class ControllerView(sc.View):
     velocity_feedback: float = Field(
         1.0, description="κ: velocity-error feedback relative to the exact inversion's"
     )
-    command_smoothing: float = Field(
-        0.0, description="α: u_k = α u_{k−1} + (1 − α) u_inversion"
-    )
+    command_smoothing: float = Field(0.0, description="α: u_k = α u_{k−1} + (1 − α) u_inversion")
     stiffness_v_per_rad: float = Field(description="transparency: feedback on δ − θ_h")
     closed_loop_poles: list[sc.Pole] = Field(
         description="the whole loop: controller, torque estimator, bike (nominal plant)"
