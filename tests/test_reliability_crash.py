@@ -119,8 +119,7 @@ def test_interrupted_recording_is_listed_with_its_real_rows(tmp_path):
 
 
 def _parameters(srv: ServedConsole) -> dict[str, Any]:
-    p = srv.get("/api/parameters").json()
-    return {k: p[k] for k in ("inertia_kg_m2", "viscous_nm_s_per_rad", "coulomb_nm", "provenance")}
+    return dict(srv.get("/api/parameters").json())  # every key: f± and the delay too
 
 
 @pytest.mark.slow

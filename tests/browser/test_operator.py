@@ -125,12 +125,17 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
     )
     after = page.evaluate(f"{JS}.plots.charts[0].chart.scales.x.max")
     assert after == pytest.approx(mid, abs=0.02)
-    # the 3D view follows the scrubber: the recording's last row at or before it (100 Hz rows)
+    # the 3D view follows the scrubber: the recording's last row at or before it, found in the
+    # recording's own times (a loaded machine's skipped deadline leaves a gap in them)
+    # (at the scrubber's own value: a range input snaps what it is given to its 0.01 s step)
+    at = page.evaluate("Number(document.getElementById('scrub').value)")
+    rows_t = page.evaluate(f"{JS}.plots.data.t")
+    expected = max(x for x in rows_t if x <= at + 1e-9)
     shown = _wait_viewer(
         api,
         lambda v: (
             v["replay"]
-            and v["replay"]["time_s"] <= mid < v["replay"]["time_s"] + 0.0105
+            and abs(v["replay"]["time_s"] - expected) < 1e-6
             and v["last_seq"] == v["replay"]["seq"]
         ),
     )

@@ -61,9 +61,13 @@ class ControllerUpdate(sc.Body):
     kind: Literal["transparent", "paper"] | None = None
     tracking_time_constant_s: float | None = Field(None, ge=0.0, le=1.0, allow_inf_nan=False)
     dob_bandwidth_hz: float | None = Field(None, gt=0.0, le=50.0, allow_inf_nan=False)
-    dob_order: int | None = Field(None, ge=1, le=2, description="1: constant, 2: ramp")
+    dob_order: sc.json_int(1, 2) | None = Field(  # type: ignore[valid-type]
+        None, description="1: constant, 2: ramp"
+    )
     output_limit_v: float | None = Field(None, gt=0.0, le=1000.0, allow_inf_nan=False)
-    horizon_samples: int | None = Field(None, ge=1, le=10, description="inversion horizon N")
+    horizon_samples: sc.json_int(1, 10) | None = Field(  # type: ignore[valid-type]
+        None, description="inversion horizon N"
+    )
     velocity_feedback: float | None = Field(
         None, ge=0.0, le=3.0, allow_inf_nan=False, description="κ: velocity feedback, 1 = exact"
     )
