@@ -46,6 +46,18 @@ def _blocks(plant, kind, speed=20.0, gains=None, pid_gains=None):
     )
 
 
+def _loop(plant, blocks, **kwargs):  # type: ignore[no-untyped-def]
+    """The whole loop of ``blocks`` on ``plant`` at DT (kwargs: hands, delays)."""
+    return ha.closed_loop(
+        plant=plant,
+        estimator=blocks.estimator,
+        bike=blocks.bike,
+        controller=ctl.realization(blocks.bank, DT),
+        dt=DT,
+        **kwargs,
+    )
+
+
 def _linear_rig(plant, internal_dt_s=2.5e-4):
     """The simulator with nothing nonlinear left: no friction, no noise, no quantization that
     matters (1e12 counts), limits out of reach."""
@@ -81,14 +93,7 @@ def test_linear_loop_equals_tick_by_tick_simulation(kind, delay):
     n = 150
     rider = RiderProfile("step", torque_nm=10.0, start_s=0.05)
     trace = simulate_loop(_linear_rig(LINEAR), blocks, rider, n, DT, delay_samples=delay)
-    loop = ha.closed_loop(
-        plant=LINEAR,
-        estimator=blocks.estimator,
-        bike=blocks.bike,
-        controller=ctl.realization(blocks.bank, DT),
-        dt=DT,
-        delay_samples=delay,
-    )
+    loop = _loop(LINEAR, blocks, delay_samples=delay)
     torque = np.array([10.0 if k >= 5 else 0.0 for k in range(n + 1)])
     theta, delta = _linear_trajectory(loop, torque, np.zeros(loop.M.shape[0]))
     # an unstable loop (the transparent one with an extra delay) grows into the reference
@@ -113,14 +118,7 @@ def test_hands_as_spring_damper_inertia_agree_with_the_simulator():
     n = 120
     trace = simulate_loop(_linear_rig(sim_plant, 2.5e-5), blocks, rider, n, DT)
     hands = ha.Hands(k, c, jh)
-    loop = ha.closed_loop(
-        plant=LINEAR,
-        estimator=blocks.estimator,
-        bike=blocks.bike,
-        controller=ctl.realization(blocks.bank, DT),
-        dt=DT,
-        hands=hands,
-    )
+    loop = _loop(LINEAR, blocks, hands=hands)
     torque = np.full(n + 1, k * hold)
     s0 = loop.b * torque[0]  # the first period, from rest with u = 0
     theta, delta = _linear_trajectory(loop, torque, s0)
@@ -145,14 +143,7 @@ def test_unstable_verdict_agrees_with_the_nonlinear_simulator():
     the shipped design with no extra delay is stable and stays small."""
     fast = tr.TransparencyGains(0.0, 15.0, 2, 24.0)
     blocks = _blocks(PLANT, "transparent", gains=fast, pid_gains=pid.default_gains())
-    loop = ha.closed_loop(
-        plant=PLANT,
-        estimator=blocks.estimator,
-        bike=blocks.bike,
-        controller=ctl.realization(blocks.bank, DT),
-        dt=DT,
-        delay_samples=1,
-    )
+    loop = _loop(PLANT, blocks, delay_samples=1)
     verdict = ha.loop_stability(loop, ha.ideal_poles(blocks.bike))
     assert not verdict.stable and verdict.rig_radius > 1.2
     rig = RigSimParams(PLANT, 40000, 0.015, 0.01, 24.0, 20.0)
@@ -166,13 +157,7 @@ def test_unstable_verdict_agrees_with_the_nonlinear_simulator():
         PLANT, "transparent", gains=tr.default_transparency_gains(), pid_gains=pid.default_gains()
     )
     good = ha.loop_stability(
-        ha.closed_loop(
-            plant=PLANT,
-            estimator=good_blocks.estimator,
-            bike=good_blocks.bike,
-            controller=ctl.realization(good_blocks.bank, DT),
-            dt=DT,
-        ),
+        _loop(PLANT, good_blocks),
         ha.ideal_poles(good_blocks.bike),
     )
     assert good.stable
@@ -184,14 +169,7 @@ def test_growth_rate_of_the_linear_rig_matches_the_largest_pole():
     """Unstable loop on the linear rig: the envelope grows per tick by the largest |z|."""
     fast = tr.TransparencyGains(0.0, 15.0, 2, 1e6)
     blocks = _blocks(LINEAR, "transparent", gains=fast)
-    loop = ha.closed_loop(
-        plant=LINEAR,
-        estimator=blocks.estimator,
-        bike=blocks.bike,
-        controller=ctl.realization(blocks.bank, DT),
-        dt=DT,
-        delay_samples=1,
-    )
+    loop = _loop(LINEAR, blocks, delay_samples=1)
     radius = ha.loop_stability(loop, ha.ideal_poles(blocks.bike)).rig_radius
     rider = RiderProfile("step", torque_nm=1e-9, start_s=0.05)  # long before any limit
     trace = simulate_loop(_linear_rig(LINEAR), blocks, rider, 160, DT, delay_samples=1)
@@ -215,20 +193,13 @@ def test_delay_read_by_nobody_leaves_the_poles_of_the_undelayed_loop():
     """``delayed=()``: the delay line is filled but read by no block, so the loop's poles are
     those of the loop without delay plus the line's own (at 0); each path alone changes them."""
     blocks = _blocks(LINEAR, "transparent")
-    common = dict(
-        plant=LINEAR,
-        estimator=blocks.estimator,
-        bike=blocks.bike,
-        controller=ctl.realization(blocks.bank, DT),
-        dt=DT,
-    )
-    base = np.sort_complex(ha.closed_loop(**common).poles)
-    unread = ha.closed_loop(**common, delay_samples=1, delayed=())
+    base = np.sort_complex(_loop(LINEAR, blocks).poles)
+    unread = _loop(LINEAR, blocks, delay_samples=1, delayed=())
     poles = unread.poles
     nonzero = np.sort_complex(poles[np.abs(poles) > 1e-9])
     np.testing.assert_allclose(nonzero, base[np.abs(base) > 1e-9], atol=1e-8)
     for path in (("estimator",), ("controller",)):
-        one = np.sort_complex(ha.closed_loop(**common, delay_samples=1, delayed=path).poles)
+        one = np.sort_complex(_loop(LINEAR, blocks, delay_samples=1, delayed=path).poles)
         assert not np.allclose(one, np.sort_complex(poles), atol=1e-6)
     with pytest.raises(ValueError, match="delayed"):
-        ha.closed_loop(**common, delay_samples=1, delayed=("bike",))
+        _loop(LINEAR, blocks, delay_samples=1, delayed=("bike",))
