@@ -93,12 +93,16 @@ $("window").addEventListener("change", () => plots.setWindow(Number($("window").
 // ---- a recording in the same plots and the 3D view, with a scrubber
 // The 3D view draws the recording's row at the scrubber's time (PUT /api/viewer/replay; the
 // viewer's publisher draws it): one request in flight, the newest time wins, so a fast drag
-// costs one request per round trip.
+// costs one request per round trip. A request that did not get through (timed out, server
+// busy) is sent again with the newest time, so the view never stays behind the scrubber
+// silently; a refusal (404, 409, 422) is said and not repeated.
+const REPLAY_RETRY_MS = 300;
 const viewerReplay = {
   name: null,
   inFlight: false,
   pending: null,
   shown: null, // the server's last answer: the row the 3D view draws
+  failures: [], // the last few failed attempts {t, status, code} (window.countersteer)
   show(t) {
     if (!this.name || !panels.viewer.url) return;
     this.pending = t;
@@ -108,10 +112,20 @@ const viewerReplay = {
     const t = this.pending;
     this.pending = null;
     this.inFlight = true;
-    const res = await request("PUT", "/api/viewer/replay", { recording_id: this.name, time_s: t });
+    const name = this.name;
+    const res = await request("PUT", "/api/viewer/replay", { recording_id: name, time_s: t });
+    if (res.ok) {
+      this.shown = res.data;
+    } else {
+      this.failures = [...this.failures.slice(-9), { t, status: res.status, code: res.data?.code }];
+      toast(`3D view: ${res.data?.message || `HTTP ${res.status}`}`, "error");
+      const transient = res.status === 0 || res.status === 429 || res.status >= 500;
+      if (transient && this.name === name && this.pending === null) {
+        this.pending = t; // the same time again, unless a newer one comes meanwhile
+        await new Promise((done) => setTimeout(done, REPLAY_RETRY_MS));
+      }
+    }
     this.inFlight = false;
-    if (res.ok) this.shown = res.data;
-    else toast(`3D view: ${res.data?.message || `HTTP ${res.status}`}`, "error");
     if (this.pending !== null && this.name) this.send();
   },
   close() {

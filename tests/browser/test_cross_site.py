@@ -168,11 +168,22 @@ def test_the_consoles_own_page_can_arm(browser, server, api):
     try:
         page = context.new_page()
         page.goto(f"{server.url}/ui/")
+        # RUN needs a live operator lease: this page's own heartbeat holds it once it beats.
+        # On a loaded machine the 0.5 s lease may lapse between beat and arm (409
+        # no_operator, the deadman doing its job): that is retried, any other answer is not.
+        page.wait_for_function(
+            "window.countersteer && window.countersteer.operator.lease?.alive", timeout=15000
+        )
         answer = page.evaluate(
             """async () => {
-                 const r = await fetch("/api/arm", {method: "POST",
-                   headers: {"X-Countersteer-Request": "1"}});
-                 return [r.status, (await r.json()).mode];
+                 for (let attempt = 0; ; attempt++) {
+                   const r = await fetch("/api/arm", {method: "POST",
+                     headers: {"X-Countersteer-Request": "1"}});
+                   const body = await r.json();
+                   if (r.status !== 409 || body.code !== "no_operator" || attempt >= 20)
+                     return [r.status, body.mode ?? body.code];
+                   await new Promise((done) => setTimeout(done, 100));
+                 }
                }"""
         )
     finally:

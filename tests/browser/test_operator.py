@@ -138,6 +138,7 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
             and abs(v["replay"]["time_s"] - expected) < 1e-6
             and v["last_seq"] == v["replay"]["seq"]
         ),
+        page=page,
     )
     assert shown["replay"]["sample"]["time_s"] == shown["replay"]["time_s"]
     # the recording's own samples are shown, not the live ones
@@ -152,11 +153,21 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
     assert live["replay"] is None
 
 
-def _wait_viewer(api: httpx.Client, cond, timeout_s: float = 10.0) -> dict:  # type: ignore[no-untyped-def]
+def _wait_viewer(
+    api: httpx.Client, cond, timeout_s: float = 10.0, page: Page | None = None
+) -> dict:  # type: ignore[no-untyped-def]
     deadline = time.monotonic() + timeout_s
     v = api.get("/api/viewer").json()
     while not cond(v):
-        assert time.monotonic() < deadline, v
+        if time.monotonic() >= deadline:
+            # what the page sent and was answered (its failed attempts), next to what is shown
+            sent = None
+            if page is not None:
+                sent = page.evaluate(
+                    f"(({{pending, inFlight, shown, failures}}) => ({{pending, inFlight,"
+                    f" shown: shown && shown.time_s, failures}}))({JS}.viewerReplay)"
+                )
+            raise AssertionError(f"viewer {v}; page's replay requests {sent}")
         time.sleep(0.05)
         v = api.get("/api/viewer").json()
     return v
