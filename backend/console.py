@@ -187,11 +187,30 @@ class Console:
         # Everything built so far (modules, configs, designs) lives as long as the process:
         # move it out of the collector's sight, so full collections stay short (measured here:
         # a 48 ms gen-2 pause without this, 1.5 ms with it).
+        self._report_start_up_loop()
         gc.collect()
         gc.freeze()
         if not self.lockstep:
             self.events.start()
             self.runtime.start()
+
+    def _report_start_up_loop(self) -> None:
+        """Say at start-up when the configured loop is unstable (arming it is refused)."""
+        try:
+            verdict = self.loop_verdict()
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            log.warning("the configured haptic loop cannot be analysed (%s): arm is refused", exc)
+            return
+        if not verdict.stable:
+            design = self.runtime.design
+            text = (
+                f"the configured haptic loop ({design.controller_kind} controller, bike at "
+                f"{design.bike.speed_m_s:g} m/s) is unstable (largest |z| = "
+                f"{verdict.rig_radius:.4f}): arm is refused until the speed, the vehicle or "
+                "the controller is changed"
+            )
+            log.warning("%s", text)
+            self.event("unstable_loop", text, radius=verdict.rig_radius)
 
     def stop(self, reason: str = "shutdown") -> None:
         """Motor to zero, recording closed, threads stopped. Safe to call twice.
@@ -324,7 +343,33 @@ class Console:
         return message, command.mode_after or self.runtime.status.mode.value
 
     def arm(self) -> tuple[str, str]:
+        """IDLE → RUN, refused (409 ``unstable_loop``) when the running design's whole loop
+        is unstable: the configured speed and controller were never a change, so no change
+        check refused them (issue 12)."""
+        self.require_stable_loop()
         return self._mode_command(cmd.Arm())
+
+    def require_stable_loop(self) -> None:
+        """Refuse before arming a loop the whole-loop analysis finds unstable (or cannot
+        analyse): change the speed, the vehicle or the controller first."""
+        design = self.runtime.design
+        try:
+            verdict = self.loop_verdict()
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise ConsoleError(
+                "unstable_loop",
+                f"arm refused: the haptic loop cannot be analysed ({exc})",
+                closed_loop_poles=[],
+            ) from None
+        if not verdict.stable:
+            raise ConsoleError(
+                "unstable_loop",
+                f"arm refused: the haptic loop ({design.controller_kind} controller, "
+                f"{design.observer_kind} estimator, bike at {design.bike.speed_m_s:g} m/s) "
+                f"is unstable (largest |z| = {verdict.rig_radius:.4f} ≥ 1 beyond the bike's own "
+                "modes); change the speed, the vehicle or the controller",
+                closed_loop_poles=list(verdict.poles),
+            )
 
     def disarm(self) -> tuple[str, str]:
         return self._mode_command(cmd.Disarm())

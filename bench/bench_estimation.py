@@ -327,10 +327,28 @@ def _bank(dt: float, **kwargs):
     )
 
 
-def _bank_replay(rate_hz, duration_s, rider, voltage_v=0.0, imperfections=None, **kwargs):
-    """The console's estimator bank and the rig, tick by tick (as the live loop runs them)."""
+def _bank_replay(
+    rate_hz, duration_s, rider, voltage_v=0.0, imperfections=None, true_direction=False, **kwargs
+):
+    """The console's estimator bank and the rig, tick by tick (as the live loop runs them).
+
+    ``true_direction``: a diagnostic: the friction detector's direction replaced by the
+    simulator's true one (stuck, or the sign of the true velocity) at every sample."""
+    import contextlib
+    from unittest import mock
+
     from backend.control.blocks import estimators_initial, estimators_step
+    from core import friction as fr
+    from core.rider import rider_torque
     from core.rig_sim import RigImperfections
+
+    truth_now = {"direction": 0}
+    detector = fr.friction_step
+
+    def told(p, s, angle_rad, dt):  # the detector's window, the simulator's direction
+        state, _ = detector(p, s, angle_rad, dt)
+        d = truth_now["direction"]
+        return dataclasses.replace(state, direction=d), fr.friction_output(p, d)
 
     dt = 1.0 / rate_hz
     p = dataclasses.replace(rig(), imperfections=imperfections or RigImperfections())
@@ -340,16 +358,25 @@ def _bank_replay(rate_hz, duration_s, rider, voltage_v=0.0, imperfections=None, 
     est_state = estimators_initial(b, 0.0, 0.0)
     n = round(duration_s * rate_hz)
     names = ("luenberger", "kalman", "direct")
-    out = {k: np.empty(n) for k in ("t", "truth", "stuck", *names)}
+    out = {k: np.empty(n) for k in ("t", "truth", "instant", "stuck", *names)}
     held = 0.0
-    for k in range(n):
-        state, sample = rig_step(p, state, voltage_v, rider, dt, rng)
-        est_state, est = estimators_step(b, est_state, held, sample.angle_rad, sample.current_a)
-        held = voltage_v
-        out["t"][k], out["truth"][k] = sample.time_s, sample.rider_torque_nm
-        out["stuck"][k] = est.luenberger.stuck
-        for name in names:
-            out[name][k] = getattr(est, name).rider_torque_nm
+    patch = (
+        mock.patch.object(fr, "friction_step", told) if true_direction else contextlib.nullcontext()
+    )
+    with patch:
+        for k in range(n):
+            state, sample = rig_step(p, state, voltage_v, rider, dt, rng)
+            moving = 1 if sample.true_omega_rad_s > 0.0 else -1
+            truth_now["direction"] = 0 if sample.stuck else moving
+            est_state, est = estimators_step(b, est_state, held, sample.angle_rad, sample.current_a)
+            held = voltage_v
+            out["t"][k], out["truth"][k] = sample.time_s, sample.rider_torque_nm
+            out["instant"][k] = rider_torque(
+                rider, sample.time_s, sample.true_angle_rad, sample.true_omega_rad_s
+            )
+            out["stuck"][k] = est.luenberger.stuck
+            for name in names:
+                out[name][k] = getattr(est, name).rider_torque_nm
     return out
 
 
@@ -358,9 +385,9 @@ def issue13_rows() -> list[str]:
     the identified delay and friction by direction (issue 13)."""
     from core.rig_sim import RigImperfections
 
-    def rms(out, name):
+    def rms(out, name, truth="truth"):
         keep = out["t"] >= 0.5
-        return _rms(out[name][keep] - out["truth"][keep])
+        return _rms(out[name][keep] - out[truth][keep])
 
     sine3 = RiderProfile("sine", torque_nm=5.0, frequency_hz=3.0, start_s=0.2)
     u_slow = (PLANT.beta_s + 0.05 * PLANT.beta_eq_prime) / PLANT.torque_per_volt
@@ -368,12 +395,18 @@ def issue13_rows() -> list[str]:
         "| case | rate | Luenberger (default) | Kalman | direct 5 Hz | stuck flagged |",
         "|---|---:|---:|---:|---:|---:|",
     ]
-    for rate in (100.0, 200.0, 1000.0):
-        out = _bank_replay(rate, 3.0, sine3)
-        lines.append(
-            f"| rider sine 3 Hz, 5 N m: RMS | {rate:g} Hz | {rms(out, 'luenberger'):.3f} | "
-            f"{rms(out, 'kalman'):.3f} | {rms(out, 'direct'):.3f} | – |"
-        )
+    for label, truth, told in (
+        ("vs the mean over the sample", "truth", False),
+        ("vs the torque at the sample's time", "instant", False),
+        ("vs the torque at the sample's time, detector told the true direction", "instant", True),
+    ):
+        for rate in (100.0, 200.0, 1000.0):
+            out = _bank_replay(rate, 3.0, sine3, true_direction=told)
+            lines.append(
+                f"| rider sine 3 Hz, 5 N m: RMS {label} | {rate:g} Hz | "
+                f"{rms(out, 'luenberger', truth):.3f} | {rms(out, 'kalman', truth):.3f} | "
+                f"{rms(out, 'direct', truth):.3f} | – |"
+            )
     for rate in (100.0, 200.0, 1000.0):
         out = _bank_replay(rate, 2.0, RiderProfile("hands_off"), voltage_v=u_slow)
         stuck = float(np.mean(out["stuck"][out["t"] >= 0.5]))
@@ -470,16 +503,21 @@ def main() -> int:
         "",
         "## Issue 13: rates, a fast rider, an imperfect rig (the console's estimator bank)",
         "",
-        "Observer designed at 0.3 of the 0.2 s bound (ObserverSpec.settling_margin). RMS in "
-        "N m after 0.5 s; 'stuck flagged': share of samples the Luenberger calls stuck.",
+        "Observer designed at 0.23 of the 0.2 s bound (ObserverSpec.settling_margin), its pair "
+        "placed by its lag at each rate (observer.spec_to_poles), breakaway clamp on. RMS in "
+        "N m after 0.5 s, against the rig's mean torque over the sample (dt/2 old: it credits "
+        "a coarse rate) and against the torque at the sample's own time (the same truth at "
+        "every rate); the last three rows are a diagnostic, the friction detector's direction "
+        "replaced by the simulator's. 'stuck flagged': share of samples the Luenberger calls "
+        "stuck.",
         "",
         *issue13_rows(),
         "",
-        "Why higher rates track the 3 Hz sine worse (issue 13 item 6, still open): the same "
-        "designs on the linear plant, noise- and friction-free, in steady state at 3 Hz. The "
-        "Luenberger's dominant pair decays for T_s − dt (ObserverSpec.decay_rate), so it is "
-        "faster at 100 Hz; and the rig's true torque, averaged over the last sample, is dt/2 "
-        "old, which credits a coarse rate with lag it did not have.",
+        "The lag at every rate (issue 13 item 6): the same designs on the linear plant, "
+        "noise- and friction-free, in steady state at 3 Hz. The Luenberger's pair is placed "
+        "so that τ̂ lags a slow torque by the continuous design's 2ζ/ω_n at each rate (the "
+        "earlier pair, settling one sample early, lagged 11.2 / 13.0 / 14.3 ms); the Kalman's "
+        "speed comes from its noise model.",
         "",
         *rate_lag_rows(),
     ]

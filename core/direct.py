@@ -63,25 +63,20 @@ class DirectState:
 
 
 def matched_cutoff_hz(spec: ObserverSpec, dt: float, zeta: float = 0.7071) -> float:
-    """SVF cutoff [Hz] whose step response settles like the observer's spec.
+    """SVF cutoff [Hz] whose estimate lags a slow torque like the observer designed for
+    ``spec``: the two estimators are then compared at equal speed.
 
     Notes
     -----
-    ``H``'s step response has the envelope ``e^{−ζω_c t}/sqrt(1 − ζ²)``; it enters the spec's
-    band at ``T_d − dt``, ``T_d`` the observer's design time
-    (:meth:`ObserverSpec.design_settling_time_s`, the one-sample allowance of
-    :meth:`ObserverSpec.decay_rate`)
-    when ``ζ ω_c = ln(1/(band sqrt(1 − ζ²))) / (T_s − dt)``. With ζ = 0.7071 the overshoot is
-    4.3 %, inside the paper's 5 %: the two estimators are then compared at equal speed.
+    ``H = ω_c²/(s² + 2ζω_c s + ω_c²)`` lags by ``2ζ/ω_c``; the observer by
+    :meth:`ObserverSpec.lag_s` at every rate (its pair is placed so), hence
+    ``ω_c = 2ζ / L``. With ζ = 0.7071 the overshoot is 4.3 %, inside the paper's 5 %.
     """
     if not (math.isfinite(zeta) and 0.0 < zeta < 1.0):
         raise ValueError(f"zeta must be in (0, 1), got {zeta!r}")
     if spec.settling_time_s <= 2.0 * dt:
         raise ValueError(f"settling_time_s = {spec.settling_time_s:g} s is not above two samples")
-    sigma = math.log(1.0 / (spec.settling_band * math.sqrt(1.0 - zeta**2))) / (
-        spec.design_settling_time_s(dt) - dt
-    )
-    return sigma / zeta / (2.0 * math.pi)
+    return 2.0 * zeta / spec.lag_s(dt) / (2.0 * math.pi)
 
 
 def design_direct(

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-from scipy import signal
+from scipy import optimize, signal
 from scipy.linalg import expm, solve_discrete_are
 
 from core import friction as fr
@@ -78,14 +78,16 @@ class ObserverSpec:
         The dominant pair is designed to settle in ``settling_margin · settling_time_s`` (at
         least three samples): the spec is a bound, and a rider's 3 Hz input needs a faster
         estimate than one that just makes it (issue 13: 3 Hz, 5 N m sine, RMS error 3.0 N m
-        designed at the bound, 0.9 at 0.3 of it; its noise 0.05 → 0.14 N m, bench).
+        designed at the bound, 0.9 at 0.3 of it; its noise 0.05 → 0.14 N m, bench). 0.23
+        keeps the 100 Hz pair of the earlier design (σ 85 s⁻¹, which took ``T_d − dt``) now
+        that the pair is placed by its lag at every rate (:func:`spec_to_poles`).
     """
 
     settling_time_s: float = 0.2
     overshoot: float = 0.05
     settling_band: float = 0.02
     overshoot_margin: float = 0.8
-    settling_margin: float = 0.3
+    settling_margin: float = 0.23
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.settling_time_s) and self.settling_time_s > 0.0):
@@ -111,14 +113,9 @@ class ObserverSpec:
         return -log_m / math.sqrt(math.pi**2 + log_m**2)
 
     def decay_rate(self, dt: float) -> float:
-        """``σ = ζ ω_n`` [1/s] so that the envelope has decayed into the band at ``T_s``.
-
-        Notes
-        -----
-        The envelope of the second-order error is ``e^{−σt} / sqrt(1 − ζ²)``. A rider torque
-        acting over a sample shows in the angle only at its end, so the estimate starts one
-        sample late: the envelope must reach ``settling_band`` at ``T_s − dt``.
-        """
+        """``σ = ζ ω_n`` [1/s] of the continuous-time pair whose envelope
+        ``e^{−σt} / sqrt(1 − ζ²)`` reaches ``settling_band`` at the design time ``T_d``
+        (:meth:`design_settling_time_s`; ``dt`` only sets its three-sample floor)."""
         if self.settling_time_s <= 2.0 * dt:
             raise ValueError(
                 f"settling_time_s = {self.settling_time_s:g} s is not above two samples "
@@ -126,18 +123,67 @@ class ObserverSpec:
             )
         zeta = self.damping_ratio
         return math.log(1.0 / (self.settling_band * math.sqrt(1.0 - zeta**2))) / (
-            self.design_settling_time_s(dt) - dt
+            self.design_settling_time_s(dt)
         )
 
+    def lag_s(self, dt: float) -> float:
+        """``L = 2ζ/ω_n = 2ζ²/σ`` [s]: how far the continuous-time observer with this pair
+        lags a slow rider torque (``τ̂/τ = ω_n²/(s² + 2ζω_n s + ω_n²)``). The sampled
+        design is placed to have exactly this lag at any rate (:func:`spec_to_poles`)."""
+        return 2.0 * self.damping_ratio**2 / self.decay_rate(dt)
 
-def spec_to_poles(spec: ObserverSpec, dt: float) -> np.ndarray:
-    """Discrete error poles for ``spec``: a dominant pair mapped ``z = e^{sT}``, two at 0.
+
+def _pair(zeta: float, sigma: float, dt: float) -> np.ndarray:
+    """``[z₁, z̄₁]``, ``z₁ = e^{s₁ dt}``, ``s₁ = −σ + j σ sqrt(1 − ζ²)/ζ``."""
+    z1 = np.exp(complex(-sigma, sigma * math.sqrt(1.0 - zeta**2) / zeta) * dt)
+    return np.array([z1, np.conj(z1)], dtype=complex)
+
+
+def _angle_innovation_gain(Ad: np.ndarray, pair: np.ndarray) -> np.ndarray:
+    """Current-form gain ``M`` with the measured states deadbeat and velocity and torque
+    corrected from the angle innovation, the error's other two poles at ``pair``
+    (:func:`design_luenberger`, Notes)."""
+    A_uu = Ad[np.ix_(_UNMEASURED, _UNMEASURED)]
+    a_theta_u = Ad[np.ix_([O_THETA], _UNMEASURED)]
+    m = signal.place_poles(A_uu.T, a_theta_u.T, pair).gain_matrix.T  # (2, 1)
+    M = np.zeros((4, 2))
+    M[O_THETA, 0] = 1.0
+    M[O_CURRENT, 1] = 1.0
+    M[_UNMEASURED, 0] = m[:, 0]
+    return M
+
+
+def torque_lag_s(
+    plant: HandlebarParams, Ad: np.ndarray, gain: np.ndarray, dt: float, frequency_hz: float
+) -> float:
+    """How far ``τ̂_h`` lags the rider torque ``τ_h = cos 2πft`` [s], exactly: the sampled
+    steady state of the continuous plant fed to the observer (noise- and friction-free).
+
+    Notes
+    -----
+    ``X(jω) = (jω − A)⁻¹ b_τ`` is the plant's response, ``Y = C X`` its samples;
+    ``x̂_k = F x̂_{k−1} + M y_k`` with ``F = (I − M C) Ad`` gives ``X̂ = (I − F e^{−jωT})⁻¹ M Y``;
+    the lag is ``−arg X̂_τ / ω``, against the torque at the sample's own time.
+    """
+    A_o, _, C_o = augmented_model(plant)
+    w = 2.0 * math.pi * frequency_hz
+    x = np.linalg.solve(1j * w * np.eye(3) - A_o[:3, :3], A_o[:3, O_TORQUE])
+    y = C_o[:, :3] @ x
+    F = (np.eye(4) - gain @ C_o) @ Ad
+    x_hat = np.linalg.solve(np.eye(4) - F * np.exp(-1j * w * dt), gain @ y)
+    return float(-np.angle(x_hat[O_TORQUE]) / w)
+
+
+def spec_to_poles(spec: ObserverSpec, dt: float, plant: HandlebarParams) -> np.ndarray:
+    """Discrete error poles for ``spec``: the dominant pair, placed by its lag; two at 0.
 
     Parameters
     ----------
     spec : ObserverSpec
     dt : float
         Sample time ``T`` [s].
+    plant : HandlebarParams
+        The model the observer runs (the lag of a sampled design depends on it).
 
     Returns
     -------
@@ -146,17 +192,36 @@ def spec_to_poles(spec: ObserverSpec, dt: float) -> np.ndarray:
 
     Notes
     -----
-    ``s₁ = −σ + j σ sqrt(1 − ζ²)/ζ`` with ``ζ`` from the overshoot and ``σ`` from the settling
-    time (:meth:`ObserverSpec.decay_rate`). The other two poles are real and as fast as a
-    sampled observer can be: ``z = 0`` (deadbeat), one per measured state (multiplicity 2 =
-    rank C, the most :func:`scipy.signal.place_poles` accepts).
+    The pair has the spec's ``ζ`` (overshoot) and a decay ``σ`` chosen so that ``τ̂_h`` lags a
+    slow rider torque by :meth:`ObserverSpec.lag_s` — the lag of the continuous-time design,
+    a property of the spec alone — at this sample rate (a root of :func:`torque_lag_s` in
+    ``σ``). The same ``s``-plane poles sampled at 100 Hz lag 1.2 ms less than at 1 kHz, and
+    a pair that settles one sample earlier (the earlier rule) 3 ms less: either way a
+    faster rate tracked a rider's 3 Hz input worse (issue 13 item 6). Where the lag cannot
+    be reached (a spec near the sample rate), the fastest pair tried is used. The other two
+    poles are real and as fast as a sampled observer can be: ``z = 0`` (deadbeat), one per
+    measured state (multiplicity 2 = rank C, the most :func:`scipy.signal.place_poles`
+    accepts).
     """
     _check_dt(dt)
     zeta = spec.damping_ratio
-    sigma = spec.decay_rate(dt)
-    s1 = complex(-sigma, sigma * math.sqrt(1.0 - zeta**2) / zeta)
-    z1 = np.exp(s1 * dt)
-    return np.array([z1, np.conj(z1), 0.0, 0.0], dtype=complex)
+    target = spec.lag_s(dt)
+    sigma_c = spec.decay_rate(dt)
+    Ad, _ = zoh(*augmented_model(plant)[:2], dt)
+    probe_hz = 0.02 / (2.0 * math.pi * target)  # phase 0.02 rad: the low-frequency lag
+
+    def excess(sigma: float) -> float:
+        gain = _angle_innovation_gain(Ad, _pair(zeta, sigma, dt))
+        return torque_lag_s(plant, Ad, gain, dt, probe_hz) - target
+
+    lo, hi = 0.25 * sigma_c, min(8.0 * sigma_c, 4.0 / dt)  # |z₁| ≥ e⁻⁴ at the fast end
+    if excess(hi) > 0.0:
+        sigma = hi  # the lag is out of reach at this rate: the fastest pair tried
+    elif excess(lo) < 0.0:
+        sigma = lo
+    else:
+        sigma = optimize.brentq(excess, lo, hi, xtol=1e-9 * sigma_c, rtol=1e-12)
+    return np.concatenate([_pair(zeta, sigma, dt), [0.0, 0.0]]).astype(complex)
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,6 +252,14 @@ class TorqueObserver:
         Kalman only: the a-priori steady-state covariance ``P`` solving the DARE.
     process_noise, measurement_noise : ndarray or None
         Kalman only: discrete ``Q`` (4×4) and ``R`` (2×2).
+    breakaway_clamp : bool
+        On the sample the friction detector first sees motion after a stick, ``τ̂_h`` is
+        kept at least at the edge the bar broke away at, on the side of the motion
+        (:func:`observer_step`; Coulomb: the net torque just exceeded ``f₊`` or ``f₋``).
+        The filtered estimate is then often still inside the band and has to catch up.
+    equilibrium_torque : tuple of float
+        ``(c_i, c_sp)``: the rider torque that holds the bar still is ``c_i i + c_sp τ_sp``
+        (from ``A_o``, ``B_o``: no acceleration at zero velocity).
     """
 
     kind: ObserverKind
@@ -207,6 +280,8 @@ class TorqueObserver:
     delay_samples: int = 0
     voltage_early: np.ndarray = field(default_factory=lambda: np.zeros(4), repr=False)
     voltage_late: np.ndarray | None = field(default=None, repr=False)
+    breakaway_clamp: bool = False
+    equilibrium_torque: tuple[float, float] = (0.0, 0.0)
 
     @property
     def voltage_columns(self) -> tuple[np.ndarray, np.ndarray]:
@@ -300,6 +375,27 @@ def augmented_model(plant: HandlebarParams) -> tuple[np.ndarray, np.ndarray, np.
     return A_o, B_o, C_o
 
 
+def equilibrium_torque(plant: HandlebarParams) -> tuple[float, float]:
+    """``(c_i, c_sp)`` with ``τ_h = c_i i + c_sp τ_sp`` the rider torque that gives the
+    handlebar no acceleration at rest (the velocity row of ``A_o``, ``B_o``)."""
+    A_o, B_o, _ = augmented_model(plant)
+    per_torque = A_o[O_OMEGA, O_TORQUE]
+    return (
+        float(-A_o[O_OMEGA, O_CURRENT] / per_torque),
+        float(-B_o[O_OMEGA, 1] / per_torque),
+    )
+
+
+def _breakaway_clamp(
+    plant: HandlebarParams, friction: fr.FrictionParams, requested: bool | None
+) -> bool:
+    """On by default when the dry friction exceeds the viscous torque the direction detector
+    cannot see (``min(f₊, f₋) > β' ω_on``)."""
+    if requested is not None:
+        return bool(requested)
+    return min(friction.friction_nm) > plant.beta_eq_prime * friction.omega_on_rad_s
+
+
 def _check_poles(poles: np.ndarray, n: int) -> np.ndarray:
     poles = np.asarray(poles, dtype=complex).reshape(-1)
     if poles.size != n:
@@ -335,6 +431,7 @@ def design_luenberger(
     poles: np.ndarray | None = None,
     *,
     friction: fr.FrictionParams | None = None,
+    breakaway_clamp: bool | None = None,
 ) -> TorqueObserver:
     """Luenberger observer of eq. (18)-(20), poles placed in discrete time.
 
@@ -350,6 +447,11 @@ def design_luenberger(
         spec) or four (placed as given with :func:`scipy.signal.place_poles`).
     friction : FrictionParams, optional
         Direction-detector thresholds (default: ``FrictionParams(plant.beta_s)``).
+    breakaway_clamp : bool, optional
+        See :attr:`TorqueObserver.breakaway_clamp`. Default: on when the dry friction
+        exceeds the viscous torque the detector cannot see (``min(f₊, f₋) > β' ω_on``): only
+        then does "stuck, then moving" say where the rider torque is (with no dry friction a
+        bar the detector calls still may be turning slowly under a viscous torque).
 
     Returns
     -------
@@ -375,18 +477,12 @@ def design_luenberger(
     if poles is None or np.asarray(poles).size == 2:
         if poles is None:
             spec = spec if spec is not None else ObserverSpec()
-            pair = spec_to_poles(spec, dt)[:2]
+            pair = spec_to_poles(spec, dt, plant)[:2]
         else:
             spec = None
             pair = _check_poles(poles, 2)
         designed = _check_poles(np.concatenate([pair, [0.0, 0.0]]), 4)
-        A_uu = Ad[np.ix_(_UNMEASURED, _UNMEASURED)]
-        a_theta_u = Ad[np.ix_([O_THETA], _UNMEASURED)]
-        m = signal.place_poles(A_uu.T, a_theta_u.T, pair).gain_matrix.T  # (2, 1)
-        M = np.zeros((4, 2))
-        M[O_THETA, 0] = 1.0
-        M[O_CURRENT, 1] = 1.0
-        M[_UNMEASURED, 0] = m[:, 0]
+        M = _angle_innovation_gain(Ad, pair)
         structure = "measured states deadbeat; velocity and torque from the angle innovation"
     else:
         spec = None
@@ -405,6 +501,8 @@ def design_luenberger(
         friction=friction,
         structure=structure,
         spec=spec,
+        breakaway_clamp=_breakaway_clamp(plant, friction, breakaway_clamp),
+        equilibrium_torque=equilibrium_torque(plant),
     )
 
 
@@ -446,6 +544,7 @@ def design_kalman(
     torque_random_walk_nm_per_sqrt_s: float,
     velocity_random_walk_rad_per_s_sqrt_s: float = 0.0,
     friction: fr.FrictionParams | None = None,
+    breakaway_clamp: bool | None = None,
 ) -> TorqueObserver:
     """Steady-state Kalman filter on the same augmented model (the step beyond the paper).
 
@@ -462,6 +561,8 @@ def design_kalman(
     velocity_random_walk_rad_per_s_sqrt_s : float
         Optional white acceleration noise on ``θ̇_h`` [rad/s/√s] for unmodelled torques.
     friction : FrictionParams, optional
+    breakaway_clamp : bool, optional
+        As :func:`design_luenberger`'s.
 
     Returns
     -------
@@ -512,6 +613,8 @@ def design_kalman(
         covariance=P,
         process_noise=Q,
         measurement_noise=R,
+        breakaway_clamp=_breakaway_clamp(plant, friction, breakaway_clamp),
+        equilibrium_torque=equilibrium_torque(plant),
     )
 
 
@@ -590,8 +693,10 @@ def observer_step(
     ``x̄ = Ad x̂⁻ + Bd [u, β_s d]`` (eq. 18, with ``τ_sp = β_s sign θ̇_h`` of eq. 11, 0 while
     stuck); ``x̂ = x̄ + M([θ_h, i] − C x̄)``. The direction never depends on the observer's own
     velocity, so the friction input cannot feed back into its own switching (the chattering
-    of the paper's Fig. 5). Non-finite inputs give non-finite estimates (the caller
-    re-initializes); nothing raises per tick.
+    of the paper's Fig. 5). With ``obs.breakaway_clamp``, on the first moving sample after a
+    stick the torque state is kept at least at the rider torque that holds the bar against
+    the edge it broke away at, ``c_i i + c_sp τ_sp``, on the side of the motion. Non-finite
+    inputs give non-finite estimates (the caller re-initializes); nothing raises per tick.
     """
     friction, out = fr.friction_step(obs.friction, s.friction, angle_rad, obs.dt)
     voltages = (*s.voltages_v[1:], float(voltage_v))  # delay line: u_{k-m-2} ... u_{k-1}
@@ -604,6 +709,15 @@ def observer_step(
     )
     innovation = np.array([angle_rad, current_a]) - obs.C @ x_bar
     x_hat = x_bar + obs.gain @ innovation
+    if obs.breakaway_clamp and not out.stuck and s.friction.direction == fr.STUCK:
+        # Coulomb: breaking away, the rider torque is at least the one that holds the bar
+        # against the band's edge in the direction of motion (τ_sp is that edge now)
+        c_i, c_sp = obs.equilibrium_torque
+        edge = c_i * x_hat[O_CURRENT] + c_sp * out.tau_sp_nm
+        if friction.direction > 0:
+            x_hat[O_TORQUE] = max(x_hat[O_TORQUE], edge)
+        else:
+            x_hat[O_TORQUE] = min(x_hat[O_TORQUE], edge)
     estimate = TorqueEstimate(
         rider_torque_nm=float(x_hat[O_TORQUE]),
         band_nm=out.band_nm,

@@ -153,3 +153,31 @@ def test_a_speed_that_would_destabilise_the_loop_is_refused_with_the_poles(tmp_p
             assert console.runtime.design.bike.vehicle == "sharp1971"
     finally:
         console.stop()
+
+
+def test_arming_a_configured_speed_whose_loop_is_unstable_is_refused(tmp_path):
+    """Issue 12: the start-up speed is not a change, so no change check refused it; the
+    console says so at start-up (an event, the log) and refuses to arm (409 unstable_loop,
+    with the poles) until the speed is changed; then it arms."""
+    settings = load_settings(paths={"data_dir": tmp_path}, bike={"speed_m_s": 60.0})
+    console = Console(settings, lockstep=True, with_viewer=False)
+    try:
+        console.start()
+        events = [e for e in console.events.since(-1) if e.kind == "unstable_loop"]
+        assert len(events) == 1 and "60 m/s" in events[0].text
+        with TestClient(create_app(console), base_url="http://127.0.0.1") as c:
+            assert c.post("/api/operator/heartbeat", json={"holder": "test"}).status_code == 200
+            r = c.post("/api/arm")
+            assert r.status_code == 409, r.text
+            body = r.json()
+            assert body["code"] == "unstable_loop" and "60 m/s" in body["message"]
+            assert max(p["abs"] for p in body["closed_loop_poles"]) > 1.0
+            run_ticks(console, 5)
+            assert console.runtime.status.mode.value == "IDLE"  # nothing armed
+            assert c.put("/api/speed", json={"speed_m_s": 20.0}).status_code == 200
+            console.heartbeat("test")
+            assert c.post("/api/arm").status_code == 200
+            run_ticks(console, 5)
+            assert console.runtime.status.mode.value == "RUN"
+    finally:
+        console.stop()

@@ -290,13 +290,21 @@ def test_observer_prior_is_what_the_observer_corrects():
     obs = ob.design_luenberger(plant, 0.01)
     rng = np.random.default_rng(1)
     s = ob.observer_initial_state(obs, 0.0, 0.0)
+    clamped = 0
     for k in range(200):
         u = 3.0 * math.sin(0.1 * k)
         theta, current = 0.002 * k + 1e-4 * rng.standard_normal(), rng.standard_normal()
         prior = st.observer_prior(obs, s, u, theta)
-        s, _ = ob.observer_step(obs, s, u, theta, current)
+        breaking_away = s.friction.direction == 0
+        s, est = ob.observer_step(obs, s, u, theta, current)
+        breaking_away &= not est.stuck
         expected = prior + obs.gain @ (np.array([theta, current]) - obs.C @ prior)
-        np.testing.assert_allclose(s.x_hat, expected, rtol=1e-12, atol=1e-12)
+        if breaking_away and obs.breakaway_clamp:  # the torque may be clamped to the edge
+            clamped += 1
+            np.testing.assert_allclose(s.x_hat[:3], expected[:3], rtol=1e-12, atol=1e-12)
+        else:
+            np.testing.assert_allclose(s.x_hat, expected, rtol=1e-12, atol=1e-12)
+    assert clamped <= 2  # the ramp breaks away once (a noisy start may flicker once more)
 
 
 def test_sharp_step_equals_the_matrix_exponential_solution():

@@ -37,13 +37,14 @@ def linear_run(p, tau_h, u, dt=DT, tau_sp=None):
 
 
 def test_matched_cutoff_meets_the_observer_spec_on_a_step():
-    """The SVF's own step response (envelope into the 2 % band at T_d − dt, T_d the
-    observer's design time: 0.3 × 0.2 s)."""
+    """The SVF lags a slow torque like the observer (2ζ/ω_c = the spec's lag, measured on the
+    observer itself), and its own step response meets the spec."""
     spec = ob.ObserverSpec()
     f_c = dr.matched_cutoff_hz(spec, DT)
     zeta = 0.7071
-    sigma = math.log(1 / (0.02 * math.sqrt(1 - zeta**2))) / (0.06 - DT)
-    assert f_c == pytest.approx(sigma / zeta / (2 * math.pi), rel=1e-9)  # 19.2 Hz
+    obs = ob.design_luenberger(LINEAR, DT, spec)
+    observer_lag = ob.torque_lag_s(LINEAR, obs.Ad, obs.gain, DT, 0.3)
+    assert 2 * zeta / (2 * math.pi * f_c) == pytest.approx(observer_lag, rel=2e-3)  # 20.4 Hz
     d = dr.design_direct(LINEAR, DT, spec=spec)
     assert d.svf.cutoff_hz == pytest.approx(f_c)
     n, k0 = 150, 10

@@ -13,7 +13,7 @@ from backend.control.blocks import (
 )
 from backend.rigfile import default_plant, load_handlebar_toml
 from backend.settings import load_settings
-from core.rider import RiderProfile
+from core.rider import RiderProfile, rider_torque
 from core.rig_sim import RigImperfections, RigSimParams, rig_initial_state, rig_step
 
 PLANT = default_plant()
@@ -51,7 +51,8 @@ def replay(rate_hz, duration_s, rider, voltage_v=0.0, imperfections=None, **kw):
     state = rig_initial_state()
     est_state = estimators_initial(b, 0.0, 0.0)
     n = round(duration_s * rate_hz)
-    out = {k: np.empty(n) for k in ("t", "luenberger", "kalman", "direct", "truth", "stuck")}
+    names = ("t", "luenberger", "kalman", "direct", "truth", "instant", "stuck")
+    out = {k: np.empty(n) for k in names}
     held = 0.0
     for k in range(n):
         state, sample = rig_step(p, state, voltage_v, rider, dt, rng)
@@ -61,14 +62,17 @@ def replay(rate_hz, duration_s, rider, voltage_v=0.0, imperfections=None, **kw):
         out["luenberger"][k] = est.luenberger.rider_torque_nm
         out["kalman"][k] = est.kalman.rider_torque_nm
         out["direct"][k] = est.direct.rider_torque_nm
-        out["truth"][k] = sample.rider_torque_nm
+        out["truth"][k] = sample.rider_torque_nm  # the mean over the sample: dt/2 old
+        out["instant"][k] = rider_torque(  # the torque at the sample's own time
+            rider, sample.time_s, sample.true_angle_rad, sample.true_omega_rad_s
+        )
         out["stuck"][k] = est.luenberger.stuck or est.kalman.stuck or est.direct.stuck
     return out
 
 
-def rms_after(out, name, t0=0.5):
+def rms_after(out, name, t0=0.5, truth="truth"):
     keep = out["t"] >= t0
-    return float(np.sqrt(np.mean((out[name][keep] - out["truth"][keep]) ** 2)))
+    return float(np.sqrt(np.mean((out[name][keep] - out[truth][keep]) ** 2)))
 
 
 @pytest.mark.parametrize("rate_hz", [200.0, 1000.0])
@@ -91,19 +95,35 @@ def test_three_hertz_rider_sine_within_1_nm():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap (issue 13 item 6): the Luenberger of the same spec tracks a 3 Hz rider "
-    "sine worse at 200 Hz (1.30 N m) and 1 kHz (1.56) than at 100 Hz (0.96); the Kalman too "
-    "(0.68 / 0.84 / 0.98). Causes measured: (a) the design is not rate-invariant: the dominant "
-    "pair decays for T_s - dt (the one-sample-late allowance), 18 % faster at 100 Hz; its 3 Hz "
-    "lag is 11.2 / 13.0 / 14.3 ms (linear, noise- and friction-free); the same continuous "
-    "poles at every rate still give 1.24 / 1.43 N m; (b) this oracle, the true torque averaged "
-    "over the last sample, is dt/2 old: 4.5 ms of lag credited to 100 Hz only (linear RMS "
-    "0.41 vs it, 0.74 vs the instantaneous torque; the linear Kalman is rate-independent vs "
-    "the instantaneous torque, 0.26 / 0.26 / 0.23). Not quantisation noise: a 1 kHz design "
-    "with the 100 Hz tau-noise (0.2 T_s) gives 1.28. bench/bench_estimation.py rate_lag_rows.",
+    reason="known gap (issue 13 item 6): against the torque at the sample's own time (the "
+    "issue's oracle: its Kalman 0.9 N m is ours against it, 0.93; 0.68 against the mean over "
+    "the sample) the default Luenberger is 1.22 N m at 100 Hz (was 1.27). What is left is "
+    "the friction detector at the reversals: stuck is known only after 30 ms without a "
+    "count, motion after 2.5 counts; told the simulator's true direction instead, the same "
+    "design gives 0.60 (bench/bench_estimation.py, issue-13 rows).",
+)
+def test_three_hertz_rider_sine_within_1_nm_of_the_torque_at_the_sample():
+    assert rms_after(replay(100.0, 3.0, RIDER_3HZ), "luenberger", truth="instant") < 1.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known gap (issue 13 item 6): against the torque at the sample's time the "
+    "Luenberger is 1.22 / 1.26 / 1.30 N m at 100 Hz / 200 Hz / 1 kHz (was 1.27 / 1.46 / "
+    "1.60): its linear part is now rate-invariant (11.1 ms lag at each rate, "
+    "ObserverSpec.lag_s), what still grows with the rate is the error around the sticks "
+    "(0.60 / 0.62 / 0.66 with the true friction direction). Setting the estimate to the "
+    "band's centre while stuck makes it 1.11 at every rate but costs 16-18 % on the "
+    "closed-loop and chirp scenarios, so it is not shipped (docs/estimation.md).",
 )
 def test_three_hertz_rider_sine_no_worse_at_higher_rates():
-    at = {rate: rms_after(replay(rate, 3.0, RIDER_3HZ), "luenberger") for rate in (100.0, 1000.0)}
+    """Issue 13 item 6, against the one truth every rate shares, the torque at the sample's
+    time (the mean over the last sample is dt/2 old: 5 ms of lag credited to 100 Hz only)."""
+    at = {
+        rate: rms_after(replay(rate, 3.0, RIDER_3HZ), "luenberger", truth="instant")
+        for rate in (100.0, 200.0, 1000.0)
+    }
+    assert at[200.0] <= at[100.0] * 1.05, at
     assert at[1000.0] <= at[100.0] * 1.05, at
 
 

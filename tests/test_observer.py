@@ -105,15 +105,51 @@ def test_spec_maps_to_the_textbook_second_order_pair():
     zeta = spec.damping_ratio
     # ζ from the design overshoot (80 % of 5 %): M = exp(−πζ/√(1−ζ²))
     assert math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2)) == pytest.approx(0.04, rel=1e-12)
-    poles = ob.spec_to_poles(spec, DT)
+    poles = ob.spec_to_poles(spec, DT, LINEAR)
     s = np.log(poles[:2]) / DT
     assert -s[0].real / abs(s[0]) == pytest.approx(zeta, rel=1e-12)
     sigma = -s[0].real
-    # 2 % envelope reached at the design time − dt: 0.3 of the spec's 0.2 s (issue 13)
-    assert spec.design_settling_time_s(DT) == pytest.approx(0.06)
-    assert math.exp(-sigma * (0.06 - DT)) / math.sqrt(1 - zeta**2) == pytest.approx(0.02)
+    # the continuous pair's 2 % envelope at the design time: 0.23 of the spec's 0.2 s
+    assert spec.design_settling_time_s(DT) == pytest.approx(0.046)
+    sigma_c = spec.decay_rate(DT)
+    assert math.exp(-sigma_c * 0.046) / math.sqrt(1 - zeta**2) == pytest.approx(0.02)
+    assert spec.lag_s(DT) == pytest.approx(2 * zeta / (sigma_c / zeta))  # 2ζ/ω_n
     assert sigma >= 20.0  # field notes: ζω_n ≥ 20 s⁻¹ for 0.2 s
     np.testing.assert_array_equal(poles[2:], [0.0, 0.0])
+
+
+def _simulated_lag_s(obs, frequency_hz: float) -> float:
+    """The lag of τ̂ behind τ_h = cos ωt, measured as an experiment would: the exact linear
+    plant (zero voltage, no friction) driven by the sine, sampled, fed to the observer; the
+    phase of the estimate fitted after the transient. Independent of ob.torque_lag_s."""
+    w = 2 * math.pi * frequency_hz
+    model = hb.discretize(LINEAR, obs.dt / 50)  # the sine held over steps 50x finer
+    n = round(6.0 / frequency_hz / obs.dt)
+    x = np.zeros(3)
+    theta, current = np.empty(n), np.empty(n)
+    for k in range(n):
+        for j in range(50):
+            t_mid = (k + (j + 0.5) / 50) * obs.dt
+            x = hb.step(model, x, math.cos(w * t_mid), 0.0, 0.0)
+        theta[k], current[k] = x[hb.X_THETA], x[hb.X_CURRENT]
+    est = ob.observer_replay(obs, np.zeros(n), theta, current)["rider_torque_nm"]
+    t = (np.arange(n) + 1) * obs.dt
+    keep = t > 3.0 / frequency_hz
+    c = np.linalg.lstsq(np.c_[np.cos(w * t), np.sin(w * t)][keep], est[keep], rcond=None)[0]
+    return math.atan2(c[1], c[0]) / w
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.005, 0.001])
+def test_the_pair_gives_the_specs_lag_at_every_rate(dt):
+    """Issue 13 item 6: the design is rate-invariant in what a rider feels, the lag of τ̂
+    behind a slow torque: the continuous-time design's 2ζ/ω_n at 100 Hz, 200 Hz and 1 kHz
+    (an experiment on the plant, against the design's own computation)."""
+    spec = ob.ObserverSpec()
+    obs = ob.design_luenberger(LINEAR, dt, spec)
+    target = spec.lag_s(0.01)
+    assert ob.torque_lag_s(LINEAR, obs.Ad, obs.gain, dt, 0.3) == pytest.approx(target, rel=2e-3)
+    # a 0.3 Hz sine through the plant: its lag is the low-frequency one within 0.2 %
+    assert _simulated_lag_s(obs, 0.3) == pytest.approx(target, rel=5e-3)
 
 
 @pytest.mark.parametrize(
@@ -129,7 +165,7 @@ def test_spec_maps_to_the_textbook_second_order_pair():
 def test_error_poles_are_the_designed_ones_and_the_spec_is_met(dt, spec):
     obs = ob.design_luenberger(LINEAR, dt, spec)
     np.testing.assert_allclose(
-        ob.error_poles(obs), np.sort_complex(ob.spec_to_poles(spec, dt)), atol=1e-9
+        ob.error_poles(obs), np.sort_complex(ob.spec_to_poles(spec, dt, LINEAR)), atol=1e-9
     )
     np.testing.assert_allclose(ob.error_poles(obs), obs.poles, atol=1e-9)
     n = round(max(1.0, 6.0 * spec.settling_time_s) / dt)
@@ -191,8 +227,9 @@ def test_four_explicit_poles_are_placed_with_place_poles():
 
 def test_current_form_equals_predictor_form_of_eq_20():
     """The priors of the online observer obey eq. (20) discretized:
-    x̄(k+1) = (Ad − L_o C) x̄(k) + Bd U'(k) + L_o y(k), with L_o = Ad M."""
-    obs = ob.design_luenberger(PAPER, DT)
+    x̄(k+1) = (Ad − L_o C) x̄(k) + Bd U'(k) + L_o y(k), with L_o = Ad M. (The friction
+    events set the torque state after the update, outside eq. 20: tested on their own.)"""
+    obs = ob.design_luenberger(PAPER, DT, breakaway_clamp=False)
     rng = np.random.default_rng(1)
     L = obs.predictor_gain
     s = ob.ObserverState(
@@ -312,6 +349,42 @@ def test_blocked_handlebar_reports_the_band_centre():
     np.testing.assert_allclose(est["band_nm"], PAPER.beta_s)
     centre = -PAPER.N_1 * PAPER.k_t * 3.0
     np.testing.assert_allclose(est["rider_torque_nm"][-20:], centre, atol=1e-6)
+
+
+def test_the_breakaway_clamp_is_on_only_where_stuck_says_where_the_torque_is():
+    assert ob.design_luenberger(PAPER, DT).breakaway_clamp  # 1.73 N m ≫ β' ω_on = 0.15
+    assert not ob.design_luenberger(LINEAR, DT).breakaway_clamp  # no dry friction
+    kalman = {"angle_noise_std_rad": ANGLE_STD, "current_noise_std_a": CURRENT_STD}
+    assert ob.design_kalman(
+        PAPER, DT, torque_random_walk_nm_per_sqrt_s=20.0, **kalman
+    ).breakaway_clamp
+    assert not ob.design_kalman(
+        LINEAR, DT, torque_random_walk_nm_per_sqrt_s=20.0, **kalman
+    ).breakaway_clamp
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_breaking_away_the_estimate_is_at_least_at_the_edge(sign):
+    """Coulomb: on the first moving sample the rider torque is at least β_s beyond the
+    holding torque, on the side of the motion; an estimate already beyond it is kept."""
+    obs = ob.design_luenberger(PAPER, DT)
+    unclamped = ob.design_luenberger(PAPER, DT, breakaway_clamp=False)
+    quantum = 2 * math.pi / 40000
+    s0 = ob.observer_initial_state(unclamped, 0.0, 0.0)
+    _, free = ob.observer_step(unclamped, s0, 0.0, sign * 3 * quantum, 0.0)
+    assert free.rider_torque_nm * sign < PAPER.beta_s  # the filter alone is still inside
+    for start_torque in (0.0, sign * 6.0):
+        # at rest, stuck (the initial state), the estimate where it was; then moving
+        s = ob.observer_initial_state(obs, 0.0, 0.0, torque_nm=start_torque)
+        _, est = ob.observer_step(obs, s, 0.0, sign * 3 * quantum, 0.0)
+        s_free = ob.observer_initial_state(unclamped, 0.0, 0.0, torque_nm=start_torque)
+        _, est_free = ob.observer_step(unclamped, s_free, 0.0, sign * 3 * quantum, 0.0)
+        assert not est.stuck
+        if abs(start_torque) < PAPER.beta_s:
+            assert est.rider_torque_nm == pytest.approx(sign * PAPER.beta_s, abs=1e-12)  # i = 0
+        else:  # beyond the edge already: the update's own value, not pulled back
+            assert est.rider_torque_nm == est_free.rider_torque_nm
+            assert est.rider_torque_nm * sign > PAPER.beta_s
 
 
 def test_step_does_not_mutate_its_state_and_nan_does_not_raise():

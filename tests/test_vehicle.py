@@ -116,9 +116,17 @@ def test_the_registry_lists_both_vehicles_for_settings_api_and_dashboard():
         load_settings(bike={"vehicle": "tandem"})
 
 
+# The benchmark's own 5 m/s is refused for riding: with stiff hands (k ≥ 250 N m/rad) the
+# paper loop oscillates there (|z| 1.018, the whole-loop check; arm refuses it like PUT
+# /api/speed does). 8 m/s holds over the whole hand grid (|z| 0.987).
+BICYCLE_SPEED = 8.0
+
+
 @pytest.fixture
 def bicycle(make_lockstep):
-    return make_lockstep(real_watchdogs=True, bike={"vehicle": "whipple", "speed_m_s": 5.0})
+    return make_lockstep(
+        real_watchdogs=True, bike={"vehicle": "whipple", "speed_m_s": BICYCLE_SPEED}
+    )
 
 
 def test_haptic_loop_runs_the_bicycle_tick_by_tick(bicycle):
@@ -140,8 +148,8 @@ def test_haptic_loop_runs_the_bicycle_tick_by_tick(bicycle):
     assert len(samples) >= 270
     A = np.block(
         [[np.zeros((2, 2)), np.eye(2)],
-         [-np.linalg.solve(BENCH_M, 9.81 * BENCH_K0 + 25.0 * BENCH_K2),
-          -np.linalg.solve(BENCH_M, 5.0 * BENCH_C1)]]
+         [-np.linalg.solve(BENCH_M, 9.81 * BENCH_K0 + BICYCLE_SPEED**2 * BENCH_K2),
+          -np.linalg.solve(BENCH_M, BICYCLE_SPEED * BENCH_C1)]]
     )  # fmt: skip
     B = np.concatenate([[0.0, 0.0], np.linalg.solve(BENCH_M, [0.0, 1.0])])
     big = np.zeros((5, 5))

@@ -48,8 +48,9 @@ KINDS = (
     "recording_stop",
     "operator_connect",
     "operator_lost",
+    "unstable_loop",
 )
-_WARN = frozenset({"fault", "estop", "operator_lost"})
+_WARN = frozenset({"fault", "estop", "operator_lost", "unstable_loop"})
 
 
 class Event(NamedTuple):
