@@ -208,6 +208,7 @@ async function backfill() {
 
 // For the browser tests and for the curious: the live objects, read-only use.
 const operator = new OperatorHeartbeat({ holder: LAYOUT_3D ? "dashboard-3d" : "dashboard" });
+operator.onChange = (live) => statusBar.setOperatorLive(live);
 window.countersteer = { stream, plots, panels, statusBar, operator, viewerReplay, backfilled: null };
 
 operator.start(); // the deadman's lease: RUN and IDENTIFY need this page open and visible

@@ -23,6 +23,7 @@ export class OperatorHeartbeat {
     this.timer = null;
     this.worker = null;
     this.token = null;
+    this.onChange = null; // (live: boolean) => void, whenever a beat is answered or fails
   }
 
   // A hidden page does not hold the lease: the e-stop (button and Esc key) must be in front
@@ -51,6 +52,7 @@ export class OperatorHeartbeat {
   sync() {
     this.token = getToken();
     this.worker?.postMessage({ holder: this.holder, token: this.token, hold: this.visible() });
+    if (!this.visible()) this.onChange?.(false); // hidden, this page holds no lease
   }
 
   answer(m) {
@@ -100,6 +102,7 @@ export class OperatorHeartbeat {
   }
 
   render(ok) {
+    this.onChange?.(Boolean(ok && this.lease && this.lease.alive !== false));
     const el = $("operator");
     if (!el) return;
     el.textContent = ok ? "live" : "LOST";

@@ -45,6 +45,7 @@ export class StatusBar {
     this.estopPending = null; // performance.now() of an e-stop press not yet confirmed
     this.estopTimes = []; // [pressed, shown, confirmed] in ms, for the browser test's figures
     this.connected = false;
+    this.operatorLive = false; // this page's operator lease (RUN and IDENTIFY need it)
     // "pointerdown": the e-stop acts on the press, not the release (a click is both)
     $("estop").addEventListener("pointerdown", (ev) => {
       if (ev.button === 0) this.estop("button");
@@ -155,11 +156,23 @@ export class StatusBar {
     $("fault-time").textContent = "";
   }
 
-  // Commands need a link and a mode that allows them (the backend checks again anyway).
+  // The operator lease, as this page's heartbeat last heard it (OperatorHeartbeat.onChange).
+  setOperatorLive(live) {
+    if (live === this.operatorLive) return;
+    this.operatorLive = live;
+    this.enableCommands();
+  }
+
+  // Commands need a link and a mode that allows them (the backend checks again anyway); Arm
+  // also this page's live operator lease: until its first heartbeat is answered (or after
+  // the beats stopped) the console would refuse it (409 no_operator).
   enableCommands() {
     const mode = this.mode;
     const up = this.connected;
-    $("arm").disabled = !up || mode !== "IDLE";
+    $("arm").disabled = !up || mode !== "IDLE" || !this.operatorLive;
+    $("arm").title = this.operatorLive
+      ? "IDLE → RUN"
+      : "waiting for this page's operator lease (its heartbeat): RUN needs a live operator";
     $("disarm").disabled = !up || !(mode === "RUN" || mode === "IDENTIFY");
     $("reset").disabled = !up || !(mode === "FAULT" || mode === "ESTOP");
     $("bike-reset").disabled = !up;

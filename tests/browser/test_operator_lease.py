@@ -49,6 +49,34 @@ def test_the_page_holds_the_lease_and_closing_it_stops_the_motor(
     assert not record.errors, record.errors
 
 
+def test_arm_waits_for_the_pages_own_lease(
+    browser, server: Server, record: PageRecord, api: httpx.Client
+) -> None:
+    """Arm is enabled only while this page's heartbeat holds the lease (before its first
+    answer, or hidden, the console would refuse it: 409 no_operator), and again at once when
+    the page is back (its worker beats on the visibility change)."""
+    context, pg = open_page(browser, server.url, record)
+    try:
+        pg.wait_for_function(f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive")
+        bring_to_idle(api)
+        expect(pg.locator("#arm")).to_be_enabled(timeout=5000)
+        visibility = """(state) => {
+            Object.defineProperty(document, "visibilityState", {value: state, configurable: true});
+            document.dispatchEvent(new Event("visibilitychange"));
+        }"""
+        pg.evaluate(visibility, "hidden")
+        expect(pg.locator("#arm")).to_be_disabled(timeout=2000)
+        assert "operator lease" in (pg.locator("#arm").get_attribute("title") or "")
+        pg.evaluate(visibility, "visible")
+        expect(pg.locator("#arm")).to_be_enabled(timeout=5000)
+        pg.click("#arm")
+        expect(pg.locator("#mode")).to_have_text("RUN", timeout=5000)
+    finally:
+        context.close()
+        bring_to_idle(api)
+    assert not record.errors, record.errors
+
+
 def test_a_blocked_main_thread_does_not_starve_the_lease(
     browser, server: Server, record: PageRecord, api: httpx.Client
 ) -> None:
