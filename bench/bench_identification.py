@@ -152,11 +152,7 @@ def real_rig_rows() -> list[str]:
         ("5 ms latency", {"measurement_latency_s": 0.005}, {}),
         ("10 ms latency", {"measurement_latency_s": 0.010}, {}),
         ("one sample at 200 Hz", {"measurement_latency_s": 0.005}, {"rate_hz": 200.0}),
-        (
-            "one sample at 1 kHz (20 s)",
-            {"measurement_latency_s": 0.001},
-            {"rate_hz": 1000.0, "duration_s": 20.0},
-        ),
+        ("one sample at 1 kHz", {"measurement_latency_s": 0.001}, {"rate_hz": 1000.0}),
         ("friction 1.9 / 1.5 N m", {"coulomb_pos_nm": 1.9, "coulomb_neg_nm": 1.5}, {}),
         ("friction ±1.5 % (1.76 / 1.708)", {"coulomb_pos_nm": 1.76, "coulomb_neg_nm": 1.708}, {}),
         ("12 V clip, log has applied voltage", {}, {"amplitude_v": 16.0, "voltage_limit_v": 12.0}),
