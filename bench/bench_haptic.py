@@ -258,6 +258,10 @@ def main() -> int:
     lines += trade_off_rows(settings, TRADE_OFF)
     lines += [
         "",
+        "The three rows with κ or α ≠ their defaults are Nelder–Mead minima of the worst |z| "
+        "with one extra sample (the first two with f_d ≥ 1 Hz, the third at the 1 Hz bound). "
+        "No design is stable over the whole grid with the extra sample.",
+        "",
         "## Rest: hands off, 10 s",
         "",
         "| controller | speed | θ_h peak-to-peak [mrad] | (θ_h − δ) p-p [mrad] | < 1 mrad |",
