@@ -113,8 +113,9 @@ def test_three_hertz_rider_sine_within_1_nm_of_the_torque_at_the_sample():
     "1.60): its linear part is now rate-invariant (11.1 ms lag at each rate, "
     "ObserverSpec.lag_s), what still grows with the rate is the error around the sticks "
     "(0.60 / 0.62 / 0.66 with the true friction direction). Setting the estimate to the "
-    "band's centre while stuck makes it 1.11 at every rate but costs 16-18 % on the "
-    "closed-loop and chirp scenarios, so it is not shipped (docs/estimation.md).",
+    "band's centre while stuck makes it 1.11 at every rate, deciding stuck after 2 count "
+    "intervals 1.04 / 0.93 / 0.96; each costs up to 18 % on the closed-loop scenarios, so "
+    "neither is shipped (docs/estimation.md, 'What to do while stuck').",
 )
 def test_three_hertz_rider_sine_no_worse_at_higher_rates():
     """Issue 13 item 6, against the one truth every rate shares, the torque at the sample's
