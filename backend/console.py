@@ -197,20 +197,11 @@ class Console:
     def _report_start_up_loop(self) -> None:
         """Say at start-up when the configured loop is unstable (arming it is refused)."""
         try:
-            verdict = self.loop_verdict()
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            log.warning("the configured haptic loop cannot be analysed (%s): arm is refused", exc)
-            return
-        if not verdict.stable:
-            design = self.runtime.design
-            text = (
-                f"the configured haptic loop ({design.controller_kind} controller, bike at "
-                f"{design.bike.speed_m_s:g} m/s) is unstable (largest |z| = "
-                f"{verdict.rig_radius:.4f}): arm is refused until the speed, the vehicle or "
-                "the controller is changed"
-            )
+            self.require_stable_loop()
+        except ConsoleError as exc:
+            text = f"configured loop: {exc.message}"
             log.warning("%s", text)
-            self.event("unstable_loop", text, radius=verdict.rig_radius)
+            self.event("unstable_loop", text)
 
     def stop(self, reason: str = "shutdown") -> None:
         """Motor to zero, recording closed, threads stopped. Safe to call twice.
@@ -350,26 +341,14 @@ class Console:
         return self._mode_command(cmd.Arm())
 
     def require_stable_loop(self) -> None:
-        """Refuse before arming a loop the whole-loop analysis finds unstable (or cannot
-        analyse): change the speed, the vehicle or the controller first."""
-        design = self.runtime.design
-        try:
-            verdict = self.loop_verdict()
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            raise ConsoleError(
-                "unstable_loop",
-                f"arm refused: the haptic loop cannot be analysed ({exc})",
-                closed_loop_poles=[],
-            ) from None
-        if not verdict.stable:
-            raise ConsoleError(
-                "unstable_loop",
-                f"arm refused: the haptic loop ({design.controller_kind} controller, "
-                f"{design.observer_kind} estimator, bike at {design.bike.speed_m_s:g} m/s) "
-                f"is unstable (largest |z| = {verdict.rig_radius:.4f} ≥ 1 beyond the bike's own "
-                "modes); change the speed, the vehicle or the controller",
-                closed_loop_poles=list(verdict.poles),
-            )
+        """Refuse (409) before arming a loop the whole-loop analysis finds unstable (or
+        cannot analyse): change the speed, the vehicle or the controller first."""
+        self.check_loop(
+            self.runtime.design,
+            status=409,
+            refused="arm refused",
+            remedy="change the speed, the vehicle or the controller",
+        )
 
     def disarm(self) -> tuple[str, str]:
         return self._mode_command(cmd.Disarm())
@@ -484,38 +463,48 @@ class Console:
 
     def loop_verdict(self) -> LoopStability:
         """The running design's whole-loop verdict (computed once per design, web side)."""
-        design = self.runtime.design
-        cached = self._loop_verdict
-        if cached is None or cached[0] is not design:
-            cached = (design, loop_stability(design))
-            self._loop_verdict = cached
-        return cached[1]
+        return self._verdict_of(self.runtime.design)
 
-    def check_loop(self, design: ControlDesign) -> list[complex]:
-        """Refuse (422 ``unstable_loop``, with the poles) a design whose whole loop —
-        controller and feed-forward, torque estimator, bike, the hands of the grid — would
-        be unstable."""
+    def check_loop(
+        self,
+        design: ControlDesign,
+        *,
+        status: int = 422,
+        refused: str = "refused",
+        remedy: str = "nothing changed",
+    ) -> list[complex]:
+        """Refuse (``status``, ``unstable_loop``, with the poles) a design whose whole loop —
+        controller and feed-forward, torque estimator, bike, the hands of the grid — is
+        unstable or cannot be analysed."""
         try:
-            verdict = loop_stability(design)
+            verdict = self._verdict_of(design)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise ConsoleError(
                 "unstable_loop",
-                f"refused: the loop cannot be analysed ({exc})",
-                422,
+                f"{refused}: the loop cannot be analysed ({exc})",
+                status,
                 closed_loop_poles=[],
             ) from None
         if not verdict.stable:
             raise ConsoleError(
                 "unstable_loop",
-                f"refused: the haptic loop ({design.controller_kind} controller, "
+                f"{refused}: the haptic loop ({design.controller_kind} controller, "
                 f"{design.observer_kind} estimator, bike at {design.bike.speed_m_s:g} m/s) "
-                f"would be unstable (largest |z| = {verdict.rig_radius:.4f} ≥ 1 beyond the "
-                "bike's own modes); nothing changed",
-                422,
+                f"is unstable (largest |z| = {verdict.rig_radius:.4f} ≥ 1 beyond the bike's "
+                f"own modes); {remedy}",
+                status,
                 closed_loop_poles=list(verdict.poles),
             )
-        self._loop_verdict = (design, verdict)  # the view of the design, if it is applied
         return list(verdict.poles)
+
+    def _verdict_of(self, design: ControlDesign) -> LoopStability:
+        """The whole-loop verdict of ``design``, computed once (designs are immutable: the
+        last one analysed is kept, which is the running one after an apply)."""
+        cached = self._loop_verdict
+        if cached is None or cached[0] is not design:
+            cached = (design, loop_stability(design))
+            self._loop_verdict = cached
+        return cached[1]
 
     def set_controller(self, kind: str | None = None, **gains: Any) -> ControlDesign:
         """Switch the active controller and/or retune the transparency controller; an
