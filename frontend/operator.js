@@ -102,7 +102,8 @@ export class OperatorHeartbeat {
   }
 
   render(ok) {
-    this.onChange?.(Boolean(ok && this.lease && this.lease.alive !== false));
+    // a hidden page holds no lease, whatever a beat still in flight when it hid answers
+    this.onChange?.(Boolean(ok && this.lease && this.lease.alive !== false && this.visible()));
     const el = $("operator");
     if (!el) return;
     el.textContent = ok ? "live" : "LOST";

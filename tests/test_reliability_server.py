@@ -95,7 +95,15 @@ class ServedConsole:
         self.proc = subprocess.Popen(
             self.argv, cwd=ROOT, env=full_env, stdout=self._log, stderr=subprocess.STDOUT
         )
-        self.client = httpx.Client(base_url=self.url, timeout=10.0, headers=self.headers)
+        # A connection per request: at its connection cap the server closes idle kept-alive
+        # connections, ours too (by design, tests/test_safety_server.py), and a request
+        # reusing such a one reads a reset ("Connection reset by peer").
+        self.client = httpx.Client(
+            base_url=self.url,
+            timeout=10.0,
+            headers=self.headers,
+            limits=httpx.Limits(max_keepalive_connections=0),
+        )
         try:
             wait_for(self._healthy, start_timeout_s, 0.1)
         except AssertionError:
