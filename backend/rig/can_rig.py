@@ -135,19 +135,50 @@ def bus_arguments(config: CanRigConfig) -> dict[str, Any]:
     return kwargs
 
 
+SOCKETCAND_HANDSHAKE_ATTEMPTS = 3
+
+
+def _coalesced_socketcand_handshake(config: CanRigConfig, exc: BaseException) -> bool:
+    """python-can's socketcand client compares a whole ``recv`` with ``< ok >``: on a busy
+    bus the daemon's first frame can arrive in the same read (``'< ok >< frame …'``), and the
+    open fails though nothing is wrong. A new connection is then worth another try."""
+    text = str(exc)
+    return (
+        config.interface == "socketcand"
+        and isinstance(exc, can.CanError)
+        and text.startswith("Expected '< ok >' got: '< ok ><")
+    )
+
+
 def open_bus(config: CanRigConfig) -> can.BusABC:
     """Open the python-can bus of ``config``; raise :class:`RigOpenError` with the reason.
 
     python-can's own configuration (``CAN_CONFIG``, ``~/.canrc``, ``can.ini``) is merged by
     ``can.Bus`` for anything not given here, unless ``ignore_config = true`` is an option.
+    A socketcand handshake that only failed because a frame came with its ``< ok >`` is
+    retried (up to :data:`SOCKETCAND_HANDSHAKE_ATTEMPTS` connections).
     """
     kwargs = bus_arguments(config)
-    try:
-        return can.Bus(interface=config.interface, channel=config.channel, **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError, TypeError) as exc:
-        raise RigOpenError(
-            f"cannot open CAN interface {config.interface!r} channel {config.channel!r}: {exc}"
-        ) from exc
+    for attempt in range(1, SOCKETCAND_HANDSHAKE_ATTEMPTS + 1):
+        try:
+            return can.Bus(interface=config.interface, channel=config.channel, **kwargs)
+        except (
+            can.CanError,
+            OSError,
+            ValueError,
+            ImportError,
+            NotImplementedError,
+            TypeError,
+        ) as exc:
+            if attempt < SOCKETCAND_HANDSHAKE_ATTEMPTS and _coalesced_socketcand_handshake(
+                config, exc
+            ):
+                log.warning("socketcand handshake met a frame (%s); connecting again", exc)
+                continue
+            raise RigOpenError(
+                f"cannot open CAN interface {config.interface!r} channel {config.channel!r}: {exc}"
+            ) from exc
+    raise AssertionError("unreachable")  # the loop returns or raises
 
 
 class TrafficLog:

@@ -49,17 +49,27 @@ def test_the_page_holds_the_lease_and_closing_it_stops_the_motor(
     assert not record.errors, record.errors
 
 
+def _armable_page(browser, server: Server, record: PageRecord, api: httpx.Client):  # type: ignore[no-untyped-def]
+    """A dashboard whose heartbeat holds the lease, the console IDLE, Arm enabled."""
+    context, pg = open_page(browser, server.url, record)
+    try:
+        pg.wait_for_function(f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive")
+        bring_to_idle(api)
+        expect(pg.locator("#arm")).to_be_enabled(timeout=5000)
+    except BaseException:
+        context.close()
+        raise
+    return context, pg
+
+
 def test_arm_waits_for_the_pages_own_lease(
     browser, server: Server, record: PageRecord, api: httpx.Client
 ) -> None:
     """Arm is enabled only while this page's heartbeat holds the lease (before its first
     answer, or hidden, the console would refuse it: 409 no_operator), and again at once when
     the page is back (its worker beats on the visibility change)."""
-    context, pg = open_page(browser, server.url, record)
+    context, pg = _armable_page(browser, server, record, api)
     try:
-        pg.wait_for_function(f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive")
-        bring_to_idle(api)
-        expect(pg.locator("#arm")).to_be_enabled(timeout=5000)
         visibility = """(state) => {
             Object.defineProperty(document, "visibilityState", {value: state, configurable: true});
             document.dispatchEvent(new Event("visibilitychange"));
@@ -82,12 +92,9 @@ def test_a_blocked_main_thread_does_not_starve_the_lease(
 ) -> None:
     """The beats come from a Web Worker: the page's main thread blocked for longer than the
     deadman's timeout (a long task, software WebGL, plots) does not stop them, so RUN holds."""
-    context, pg = open_page(browser, server.url, record)
+    context, pg = _armable_page(browser, server, record, api)
     try:
-        pg.wait_for_function(f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive")
-        bring_to_idle(api)
         timeout_s = api.get("/api/status").json()["operator"]["timeout_s"]
-        expect(pg.locator("#arm")).to_be_enabled(timeout=5000)
         pg.click("#arm")
         expect(pg.locator("#mode")).to_have_text("RUN", timeout=5000)
         before = api.get("/api/status").json()["operator"]["heartbeats"]
