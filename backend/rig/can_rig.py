@@ -159,7 +159,8 @@ def open_bus(config: CanRigConfig) -> can.BusABC:
     retried (up to :data:`SOCKETCAND_HANDSHAKE_ATTEMPTS` connections).
     """
     kwargs = bus_arguments(config)
-    for attempt in range(1, SOCKETCAND_HANDSHAKE_ATTEMPTS + 1):
+    attempts = 1
+    while True:
         try:
             return can.Bus(interface=config.interface, channel=config.channel, **kwargs)
         except (
@@ -170,15 +171,15 @@ def open_bus(config: CanRigConfig) -> can.BusABC:
             NotImplementedError,
             TypeError,
         ) as exc:
-            if attempt < SOCKETCAND_HANDSHAKE_ATTEMPTS and _coalesced_socketcand_handshake(
+            if attempts < SOCKETCAND_HANDSHAKE_ATTEMPTS and _coalesced_socketcand_handshake(
                 config, exc
             ):
+                attempts += 1
                 log.warning("socketcand handshake met a frame (%s); connecting again", exc)
                 continue
             raise RigOpenError(
                 f"cannot open CAN interface {config.interface!r} channel {config.channel!r}: {exc}"
             ) from exc
-    raise AssertionError("unreachable")  # the loop returns or raises
 
 
 class TrafficLog:
