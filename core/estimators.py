@@ -42,6 +42,7 @@ class EstimatorContext:
     torque_random_walk_nm_per_sqrt_s: float
     direct_cutoff_hz: float
     delay_s: float = 0.0  # identified command→measurement delay, designed into the observers
+    predict_while_stopped: bool | None = None  # the observers' stop predictor (None: default)
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,14 @@ ESTIMATORS.register(
     "luenberger",
     EstimatorKind(
         design=lambda c: ob.with_delay(
-            ob.design_luenberger(c.plant, c.dt, spec=c.spec, poles=c.poles, friction=c.friction),
+            ob.design_luenberger(
+                c.plant,
+                c.dt,
+                spec=c.spec,
+                poles=c.poles,
+                friction=c.friction,
+                predict_while_stopped=c.predict_while_stopped,
+            ),
             c.delay_s,
         ),
         initial=ob.observer_initial_state,
@@ -88,6 +96,7 @@ ESTIMATORS.register(
                 current_noise_std_a=c.current_noise_std_a,
                 torque_random_walk_nm_per_sqrt_s=c.torque_random_walk_nm_per_sqrt_s,
                 friction=c.friction,
+                predict_while_stopped=c.predict_while_stopped,
             ),
             c.delay_s,
         ),

@@ -30,7 +30,7 @@ as known only within ``±β_s``: ``stuck=True``, ``band_nm = β_s``. While movin
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -66,6 +66,7 @@ class FrictionParams:
     window_samples: int = 3
     coulomb_pos_nm: float | None = None  # dry friction turning positive; None: beta_s
     coulomb_neg_nm: float | None = None  # turning negative; None: beta_s
+    count_rad: float = 2.0 * math.pi / 40000  # one encoder count (the stop predictor's unit)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.beta_s) and self.beta_s >= 0.0):
@@ -82,6 +83,8 @@ class FrictionParams:
         n = self.window_samples
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"window_samples must be a positive integer, got {n!r}")
+        if not (math.isfinite(self.count_rad) and self.count_rad > 0.0):
+            raise ValueError(f"count_rad must be positive and finite, got {self.count_rad!r}")
         for name in ("coulomb_pos_nm", "coulomb_neg_nm"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value >= 0.0):
@@ -123,6 +126,7 @@ class FrictionParams:
             window_samples=window_samples,
             coulomb_pos_nm=coulomb_pos_nm,
             coulomb_neg_nm=coulomb_neg_nm,
+            count_rad=2.0 * math.pi / counts_per_rev,
         )
 
 
@@ -231,3 +235,183 @@ def replay_directions(p: FrictionParams, angle_rad: np.ndarray, dt: float) -> np
         direction = next_direction(p, direction, w)
         out[k] = direction
     return out
+
+
+# --- What the rider torque does while the bar is stopped -----------------------------------
+
+
+@dataclass(frozen=True)
+class StopPredictor:
+    """The rider-torque estimate while the handlebar is stopped, inside the friction band.
+
+    While the bar sticks, angle and current say only that the rider torque is inside the
+    band ``[c − b, c + b]`` around the torque that holds the bar (``c``: the observer's
+    equilibrium torque, ``b = (f₊ + f₋)/2``). The filter, fed the band's centre as friction,
+    relaxes to ``c``. What the torque does inside the band depends on what stopped the bar:
+
+    * **the drive is commanding** (``|u| > idle_voltage_v``): a controller holds the bar and
+      the balance follows the drive: the filter's estimate (the centre) is reported;
+    * **the drive is idle, and was idle for ``idle_settle_s`` before the last count**: only
+      the rider moves the bar, and it stops because the rider's torque is on its way through
+      the band, a reversal (a 3 Hz, 5 N m sine crosses ±1.7 N m in about 40 ms, about the
+      detector's 30 ms window). From the last encoder count on, the estimate continues the
+      filter's least-squares trend over ``trend_window_s`` before that count, clipped to
+      the band;
+    * **the drive is idle but was commanding shortly before the count** (a PWM edge against
+      a gripping hand): the bar was moved by the drive and stopped against the rider, whose
+      torque is what it was: the estimate at the last count is held, clipped to the band.
+
+    "Stopped" is decided sooner than the friction detector's "stuck" (which alone sets the
+    filter's friction input and the band): no count for ``gap_factor`` times the last
+    interval between counts, and at least ``gap_min_s``. The prediction is an output only:
+    the filter runs on as before, so nothing feeds back into it or into the detector.
+
+    Attributes
+    ----------
+    gap_factor : float
+        Stopped after this many of the last count interval without a count.
+    gap_min_s : float
+        ... and at least this long [s].
+    trend_window_s : float
+        The slope of the estimate is fitted over this window before the last count [s].
+    idle_voltage_v : float
+        The drive is idle while the held voltage is within ±this [V].
+    idle_settle_s : float
+        The trend is continued only when the drive had been idle this long at the last
+        count; a shorter idle time holds the estimate instead [s].
+    """
+
+    gap_factor: float = 2.0
+    gap_min_s: float = 0.01
+    trend_window_s: float = 0.02
+    idle_voltage_v: float = 0.05
+    idle_settle_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "gap_factor",
+            "gap_min_s",
+            "trend_window_s",
+            "idle_voltage_v",
+            "idle_settle_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        if self.gap_factor < 1.0:
+            raise ValueError(f"gap_factor must be at least 1, got {self.gap_factor!r}")
+
+    def trend_samples(self, dt: float) -> int:
+        """``M``: samples in the trend window (at least 2, so a slope exists)."""
+        return max(2, round(self.trend_window_s / dt))
+
+
+@dataclass(frozen=True)
+class StopPredictorState:
+    """Samples since the last encoder count, the interval before it, and the estimate then.
+
+    Attributes
+    ----------
+    count_angle_rad : float
+        The angle at the last count (a count: a move of at least half a count from it).
+    since_count : int
+        Samples since that count.
+    last_interval : int
+        Samples between the last two counts (0: none seen yet).
+    idle_samples : int
+        Consecutive samples, up to this one, with the drive idle.
+    anchor_torque_nm : float or None
+        The estimate at the last count (None before the first: at start-up nothing is known
+        of the torque and the filter's estimate is reported).
+    anchor_slope_nm_per_s : float
+        Its trend then (0: held).
+    recent : tuple of float
+        The filter's estimate over the last ``M + 1`` samples, oldest first, for the trend.
+    """
+
+    count_angle_rad: float
+    since_count: int
+    last_interval: int
+    idle_samples: int
+    anchor_torque_nm: float | None
+    anchor_slope_nm_per_s: float
+    recent: tuple[float, ...]
+
+
+def stop_predictor_initial_state(
+    p: StopPredictor, angle_rad: float, torque_nm: float, dt: float
+) -> StopPredictorState:
+    """At rest on ``angle_rad`` with estimate ``torque_nm``: no count seen yet, no anchor,
+    and the drive idle for ``idle_settle_s`` (an estimator starts with the drive off: the
+    voltage before the first sample is taken as 0)."""
+    return StopPredictorState(
+        count_angle_rad=float(angle_rad),
+        since_count=0,
+        last_interval=0,
+        idle_samples=math.ceil(p.idle_settle_s / dt - 1e-9),
+        anchor_torque_nm=None,
+        anchor_slope_nm_per_s=0.0,
+        recent=(float(torque_nm),) * (p.trend_samples(dt) + 1),
+    )
+
+
+def _slope(values: np.ndarray, dt: float) -> float:
+    """Least-squares slope of equally spaced samples [per s]."""
+    centred = np.arange(values.size) - 0.5 * (values.size - 1)
+    return float(centred @ values / (centred @ centred) / dt)
+
+
+def stop_predictor_step(
+    p: StopPredictor,
+    s: StopPredictorState,
+    *,
+    count_rad: float,
+    angle_rad: float,
+    filtered_nm: float,
+    centre_nm: float,
+    half_band_nm: float,
+    stuck: bool,
+    voltage_v: float,
+    dt: float,
+) -> tuple[StopPredictorState, float]:
+    """Take this sample's angle, held voltage and the filter's estimate; return the estimate
+    to report.
+
+    Notes
+    -----
+    A count (``|θ − θ_count| ≥ count/2``) re-anchors: ``τ_a = τ̂_filter`` and ``r`` = its
+    least-squares slope over the last ``M + 1`` samples if the drive has been idle for
+    ``idle_settle_s``, else 0; the filter's estimate is reported. Otherwise, when the
+    detector says stuck or no count came for ``max(gap_factor · interval, gap_min_s)``, and
+    the drive is idle, the report is ``clip(τ_a + r (t − t_a), c − b, c + b)``. Before the
+    first count, or with the drive commanding, the filter's estimate. Non-finite inputs give
+    a NaN estimate and leave the state as it was (the caller re-initializes).
+    """
+    inputs = (angle_rad, filtered_nm, centre_nm, half_band_nm, voltage_v)
+    if not all(math.isfinite(v) for v in inputs):
+        return s, math.nan
+    recent = (*s.recent[1:], float(filtered_nm))
+    idle = abs(voltage_v) <= p.idle_voltage_v
+    idle_samples = s.idle_samples + 1 if idle else 0
+    if abs(angle_rad - s.count_angle_rad) >= 0.5 * count_rad:
+        settled = idle_samples * dt >= p.idle_settle_s - 1e-12
+        state = StopPredictorState(
+            count_angle_rad=float(angle_rad),
+            since_count=0,
+            last_interval=s.since_count + 1,
+            idle_samples=idle_samples,
+            anchor_torque_nm=float(filtered_nm),
+            anchor_slope_nm_per_s=_slope(np.array(recent), dt) if settled else 0.0,
+            recent=recent,
+        )
+        return state, float(filtered_nm)
+    since = s.since_count + 1
+    state = replace(s, since_count=since, idle_samples=idle_samples, recent=recent)
+    gap_min = max(1, math.ceil(p.gap_min_s / dt - 1e-9))
+    stopped = stuck or (
+        s.last_interval > 0 and since >= max(p.gap_factor * s.last_interval, gap_min)
+    )
+    if not stopped or not idle or s.anchor_torque_nm is None:
+        return state, float(filtered_nm)
+    predicted = s.anchor_torque_nm + s.anchor_slope_nm_per_s * since * dt
+    return state, float(min(max(predicted, centre_nm - half_band_nm), centre_nm + half_band_nm))

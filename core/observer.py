@@ -87,7 +87,7 @@ class ObserverSpec:
     overshoot: float = 0.05
     settling_band: float = 0.02
     overshoot_margin: float = 0.8
-    settling_margin: float = 0.23
+    settling_margin: float = 0.17
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.settling_time_s) and self.settling_time_s > 0.0):
@@ -257,6 +257,10 @@ class TorqueObserver:
         kept at least at the edge the bar broke away at, on the side of the motion
         (:func:`observer_step`; Coulomb: the net torque just exceeded ``f₊`` or ``f₋``).
         The filtered estimate is then often still inside the band and has to catch up.
+    stop_predictor : StopPredictor or None
+        While the bar is stopped the reported ``τ̂_h`` continues the estimate's trend at the
+        last encoder count, inside the friction band (:class:`core.friction.StopPredictor`);
+        None: the filter's estimate is reported throughout.
     equilibrium_torque : tuple of float
         ``(c_i, c_sp)``: the rider torque that holds the bar still is ``c_i i + c_sp τ_sp``
         (from ``A_o``, ``B_o``: no acceleration at zero velocity).
@@ -282,6 +286,7 @@ class TorqueObserver:
     voltage_late: np.ndarray | None = field(default=None, repr=False)
     breakaway_clamp: bool = False
     equilibrium_torque: tuple[float, float] = (0.0, 0.0)
+    stop_predictor: fr.StopPredictor | None = None
 
     @property
     def voltage_columns(self) -> tuple[np.ndarray, np.ndarray]:
@@ -313,6 +318,7 @@ class ObserverState:
     x_hat: np.ndarray
     friction: fr.FrictionState
     voltages_v: tuple[float, ...] = (0.0, 0.0)  # held voltages, oldest first (delay line)
+    stop: fr.StopPredictorState | None = None  # the stop predictor's (None: it is off)
 
     def __post_init__(self) -> None:
         x = np.array(self.x_hat, dtype=float).reshape(4)
@@ -432,6 +438,7 @@ def design_luenberger(
     *,
     friction: fr.FrictionParams | None = None,
     breakaway_clamp: bool | None = None,
+    predict_while_stopped: bool | None = None,
 ) -> TorqueObserver:
     """Luenberger observer of eq. (18)-(20), poles placed in discrete time.
 
@@ -452,6 +459,10 @@ def design_luenberger(
         exceeds the viscous torque the detector cannot see (``min(f₊, f₋) > β' ω_on``): only
         then does "stuck, then moving" say where the rider torque is (with no dry friction a
         bar the detector calls still may be turning slowly under a viscous torque).
+    predict_while_stopped : bool, optional
+        Report the :class:`core.friction.StopPredictor`'s estimate while the bar is stopped
+        (:attr:`TorqueObserver.stop_predictor`). Default: on under the same condition as
+        ``breakaway_clamp`` (without dry friction a stopped bar has no band to predict in).
 
     Returns
     -------
@@ -503,6 +514,9 @@ def design_luenberger(
         spec=spec,
         breakaway_clamp=_breakaway_clamp(plant, friction, breakaway_clamp),
         equilibrium_torque=equilibrium_torque(plant),
+        stop_predictor=fr.StopPredictor()
+        if _breakaway_clamp(plant, friction, predict_while_stopped)
+        else None,
     )
 
 
@@ -545,6 +559,7 @@ def design_kalman(
     velocity_random_walk_rad_per_s_sqrt_s: float = 0.0,
     friction: fr.FrictionParams | None = None,
     breakaway_clamp: bool | None = None,
+    predict_while_stopped: bool | None = None,
 ) -> TorqueObserver:
     """Steady-state Kalman filter on the same augmented model (the step beyond the paper).
 
@@ -561,7 +576,7 @@ def design_kalman(
     velocity_random_walk_rad_per_s_sqrt_s : float
         Optional white acceleration noise on ``θ̇_h`` [rad/s/√s] for unmodelled torques.
     friction : FrictionParams, optional
-    breakaway_clamp : bool, optional
+    breakaway_clamp, predict_while_stopped : bool, optional
         As :func:`design_luenberger`'s.
 
     Returns
@@ -615,6 +630,9 @@ def design_kalman(
         measurement_noise=R,
         breakaway_clamp=_breakaway_clamp(plant, friction, breakaway_clamp),
         equilibrium_torque=equilibrium_torque(plant),
+        stop_predictor=fr.StopPredictor()
+        if _breakaway_clamp(plant, friction, predict_while_stopped)
+        else None,
     )
 
 
@@ -660,10 +678,14 @@ def observer_initial_state(
     the voltage held before it (0 at start-up). ``torque_nm`` carries a previous estimate over
     when a new design is swapped in.
     """
+    predictor = obs.stop_predictor
     return ObserverState(
         x_hat=np.array([angle_rad, current_a, 0.0, torque_nm], dtype=float),
         friction=fr.friction_initial_state(obs.friction, angle_rad),
         voltages_v=(0.0,) * (obs.delay_samples + 2),
+        stop=None
+        if predictor is None
+        else fr.stop_predictor_initial_state(predictor, angle_rad, torque_nm, obs.dt),
     )
 
 
@@ -718,15 +740,31 @@ def observer_step(
             x_hat[O_TORQUE] = max(x_hat[O_TORQUE], edge)
         else:
             x_hat[O_TORQUE] = min(x_hat[O_TORQUE], edge)
+    reported, stop = float(x_hat[O_TORQUE]), s.stop
+    if obs.stop_predictor is not None and stop is not None:
+        c_i, c_sp = obs.equilibrium_torque
+        pos, neg = obs.friction.friction_nm
+        stop, reported = fr.stop_predictor_step(
+            obs.stop_predictor,
+            stop,
+            count_rad=obs.friction.count_rad,
+            angle_rad=angle_rad,
+            filtered_nm=reported,
+            centre_nm=c_i * x_hat[O_CURRENT] + c_sp * 0.5 * (pos - neg),
+            half_band_nm=abs(c_sp) * 0.5 * (pos + neg),
+            stuck=out.stuck,
+            voltage_v=voltage_v,
+            dt=obs.dt,
+        )
     estimate = TorqueEstimate(
-        rider_torque_nm=float(x_hat[O_TORQUE]),
+        rider_torque_nm=reported,
         band_nm=out.band_nm,
         stuck=out.stuck,
         angle_rad=float(x_hat[O_THETA]),
         current_a=float(x_hat[O_CURRENT]),
         velocity_rad_s=float(x_hat[O_OMEGA]),
     )
-    return ObserverState(x_hat=x_hat, friction=friction, voltages_v=voltages), estimate
+    return ObserverState(x_hat=x_hat, friction=friction, voltages_v=voltages, stop=stop), estimate
 
 
 def observer_replay(

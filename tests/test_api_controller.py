@@ -143,10 +143,12 @@ def test_a_speed_that_would_destabilise_the_loop_is_refused_with_the_poles(tmp_p
                 assert console.runtime.design.bike.speed_m_s == 30.0
                 assert console.loop_verdict().stable
                 assert c.put("/api/speed", json={"speed_m_s": 20.0}).status_code == 200
-            # a vehicle switch changes the bike too: the bicycle at 8 m/s with the
-            # transparent controller and a stiff grip oscillates, refused the same way
+            # a vehicle switch changes the bike too: the bicycle at 5 m/s (inside its own
+            # self-stable range) with the transparent controller and a stiff grip
+            # oscillates (|z| 1.03), refused the same way. (At 8 m/s it did with the
+            # Luenberger pair at 0.23 of the spec; at 0.17 that loop is stable.)
             assert c.put("/api/controller", json={"kind": "transparent"}).status_code == 200
-            assert c.put("/api/speed", json={"speed_m_s": 8.0}).status_code == 200
+            assert c.put("/api/speed", json={"speed_m_s": 5.0}).status_code == 200
             r = c.put("/api/vehicle", json={"vehicle": "whipple"})
             assert r.status_code == 422 and r.json()["code"] == "unstable_loop", r.text
             assert console.vehicle_name == "sharp1971"

@@ -137,9 +137,9 @@ def test_identified_delay_and_friction_reach_the_live_estimators(imperfect):
     )
     assert client.get("/api/parameters").json()["delay_s"] == 0.0
     naive = {armed: rider_sine_rms(client, c, armed) for armed in (False, True)}
-    for name in ("rider_torque_luenberger_nm", "rider_torque_kalman_nm"):
-        # motor off, only the friction by direction matters: the RMS is better by ~10 %
-        assert aware[False][name] < naive[False][name], (name, aware, naive)
+    # The RMS of these sequential runs is not compared: they are different samples, and
+    # with the stop predictor one run's spread exceeds the gain; on identical samples see
+    # test_friction_by_direction_lowers_the_error_on_the_same_idle_samples.
     for armed in (False, True):
         for name in ("rider_torque_luenberger_nm", "rider_torque_kalman_nm"):
             bias = name + " moving bias"
@@ -150,12 +150,38 @@ def test_identified_delay_and_friction_reach_the_live_estimators(imperfect):
     # matters, see test_the_delay_term_keeps_the_kalman_on_a_late_rig_in_run.
 
 
-def test_the_delay_term_keeps_the_kalman_on_a_late_rig_in_run(tmp_path):
-    """One RUN on a rig 10 ms late with 1.9 / 1.5 N m friction, a 1 Hz rider sine; the banks
-    with and without the identified delay replayed on the very same samples (the live
-    bank's estimators, offline). Without it the Kalman reads the late response to its own
-    command as a rider torque (RMS 1.12 N m); with it 0.69. The Luenberger, whose estimate is
-    then of the torque 10 ms ago, gains nothing against the torque now (0.73 vs 0.68)."""
+def record(tmp_path, latency_s: float, armed: bool, ticks_n: int = 600):
+    """One run of a 1 Hz, 5 N m rider sine on a rig ``latency_s`` late with 1.9 / 1.5 N m
+    friction, motor off (IDLE) or in RUN; the settings, the tick and the samples."""
+    from core.rider import RiderProfile
+
+    params = replace(
+        default_sim_params(),
+        imperfections=RigImperfections(
+            measurement_latency_s=latency_s, coulomb_pos_nm=F_POS, coulomb_neg_nm=F_NEG
+        ),
+    )
+    settings = load_settings(paths={"data_dir": tmp_path})
+    c = Console(settings, rig=SimulatedRig(params, lockstep=True), lockstep=True, with_viewer=False)
+    try:
+        ticks(c, 20)
+        if armed:
+            c.arm()
+            ticks(c, 150)
+        c.set_rider(RiderProfile("sine", torque_nm=5.0, frequency_hz=1.0))
+        start = c.latest().seq
+        ticks(c, ticks_n)
+        samples = c.runtime.ring.read_since(start, limit=10000).samples
+    finally:
+        c.stop()
+    assert {s.mode for s in samples} == {"RUN" if armed else "IDLE"}
+    assert len(samples) == ticks_n
+    return settings, c.dt, samples
+
+
+def replay_rms(settings, dt, samples, coulomb_nm, delay_s: float) -> dict[str, float]:
+    """The live bank's observers, designed with ``coulomb_nm`` and ``delay_s``, replayed on
+    ``samples`` (RUN.csv convention); RMS against the rig's true torque after 0.5 s."""
     from backend.control.blocks import (
         ObserverConfig,
         build_estimators,
@@ -163,53 +189,53 @@ def test_the_delay_term_keeps_the_kalman_on_a_late_rig_in_run(tmp_path):
         estimators_step,
     )
     from backend.rigfile import default_plant, load_handlebar_toml
-    from core.rider import RiderProfile
 
-    latency = 0.010
-    params = replace(
-        default_sim_params(),
-        imperfections=RigImperfections(
-            measurement_latency_s=latency, coulomb_pos_nm=F_POS, coulomb_neg_nm=F_NEG
-        ),
-    )
-    settings = load_settings(paths={"data_dir": tmp_path})
-    c = Console(settings, rig=SimulatedRig(params, lockstep=True), lockstep=True, with_viewer=False)
-    try:
-        ticks(c, 20)
-        c.arm()
-        ticks(c, 150)
-        c.set_rider(RiderProfile("sine", torque_nm=5.0, frequency_hz=1.0))
-        start = c.latest().seq
-        ticks(c, 600)
-        samples = c.runtime.ring.read_since(start, limit=10000).samples
-    finally:
-        c.stop()
-    assert {s.mode for s in samples} == {"RUN"} and len(samples) == 600
     obs = settings.observer
+    bank = build_estimators(
+        plant=default_plant(),
+        dt=dt,
+        observer=ObserverConfig("luenberger", obs.settling_time_s, obs.overshoot, None),
+        sensors=load_handlebar_toml(),
+        torque_random_walk_nm_per_sqrt_s=obs.torque_random_walk_nm_per_sqrt_s,
+        direct_cutoff_hz=settings.direct.derivative_cutoff_hz,
+        coulomb_nm=coulomb_nm,
+        delay_s=delay_s,
+    )
+    state = estimators_initial(bank, samples[0].steer_angle_rad, samples[0].motor_current_a)
+    held, errors = 0.0, {"luenberger": [], "kalman": []}
+    for k, s in enumerate(samples):
+        state, est = estimators_step(bank, state, held, s.steer_angle_rad, s.motor_current_a)
+        held = s.motor_voltage_v  # RUN.csv convention: held over the next period
+        if k >= 50:
+            for name, e in errors.items():
+                e.append(getattr(est, name).rider_torque_nm - s.rider_torque_true_nm)
+    return {name: float(np.sqrt(np.mean(np.square(e)))) for name, e in errors.items()}
 
-    def rms(delay_s: float) -> dict[str, float]:
-        bank = build_estimators(
-            plant=default_plant(),
-            dt=c.dt,
-            observer=ObserverConfig("luenberger", obs.settling_time_s, obs.overshoot, None),
-            sensors=load_handlebar_toml(),
-            torque_random_walk_nm_per_sqrt_s=obs.torque_random_walk_nm_per_sqrt_s,
-            direct_cutoff_hz=settings.direct.derivative_cutoff_hz,
-            coulomb_nm=(F_POS, F_NEG),
-            delay_s=delay_s,
-        )
-        state = estimators_initial(bank, samples[0].steer_angle_rad, samples[0].motor_current_a)
-        held, errors = 0.0, {"luenberger": [], "kalman": []}
-        for k, s in enumerate(samples):
-            state, est = estimators_step(bank, state, held, s.steer_angle_rad, s.motor_current_a)
-            held = s.motor_voltage_v  # RUN.csv convention: held over the next period
-            if k >= 50:
-                for name, e in errors.items():
-                    e.append(getattr(est, name).rider_torque_nm - s.rider_torque_true_nm)
-        return {name: float(np.sqrt(np.mean(np.square(e)))) for name, e in errors.items()}
 
-    with_delay, without = rms(latency), rms(0.0)
+def test_the_delay_term_keeps_the_kalman_on_a_late_rig_in_run(tmp_path):
+    """One RUN on a rig 10 ms late with 1.9 / 1.5 N m friction, a 1 Hz rider sine; the banks
+    with and without the identified delay replayed on the very same samples (the live
+    bank's estimators, offline). Without it the Kalman reads the late response to its own
+    command as a rider torque (RMS 1.12 N m); with it 0.69. The Luenberger, whose estimate is
+    then of the torque 10 ms ago, gains nothing against the torque now (0.73 vs 0.68)."""
+    latency = 0.010
+    settings, dt, samples = record(tmp_path, latency, armed=True)
+    with_delay = replay_rms(settings, dt, samples, (F_POS, F_NEG), latency)
+    without = replay_rms(settings, dt, samples, (F_POS, F_NEG), 0.0)
     assert with_delay["kalman"] < 0.75 * without["kalman"], (with_delay, without)
+
+
+def test_friction_by_direction_lowers_the_error_on_the_same_idle_samples(tmp_path):
+    """Motor off on a rig 5 ms late with 1.9 / 1.5 N m friction: the banks designed with the
+    identified friction by direction and without it (β_s both ways) replayed on the same
+    samples: the aware one is better for both observers (0.50 / 0.39 N m against 0.52 /
+    0.42, Luenberger / Kalman)."""
+    settings, dt, samples = record(tmp_path, LATENCY_S, armed=False, ticks_n=300)
+    mean = 0.5 * (F_POS + F_NEG)
+    aware = replay_rms(settings, dt, samples, (F_POS, F_NEG), LATENCY_S)
+    naive = replay_rms(settings, dt, samples, (mean, mean), 0.0)
+    for name in ("luenberger", "kalman"):
+        assert aware[name] < naive[name], (name, aware, naive)
 
 
 def test_a_parameter_file_saved_before_issue_13_still_loads(tmp_path):

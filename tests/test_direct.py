@@ -222,8 +222,10 @@ def test_while_stuck_neither_estimator_beats_the_friction_band():
 def test_observer_vs_direct_under_stick_slip():
     """Rider sine 5 N m at 0.5 Hz, motor off: the bar sticks at every reversal. Honest
     figures (see bench/bench_estimation.py): the errors concentrate within 0.25 s of sticking
-    (about 5× the RMS elsewhere, for both); the observer and the direct estimate are within
-    15 % of each other in RMS; while truly stuck both errors stay within the band plus a
+    (about 5× the RMS elsewhere, for both); the observer, which continues its estimate's
+    trend while the bar is stopped (core.friction.StopPredictor), is better than the direct
+    estimate, which relaxes to the band's centre (0.41 and 0.50 N m; within 15 % of each
+    other without the predictor); while truly stuck both errors stay within the band plus a
     little lag."""
     n = 600
     run = nonlinear_run(RiderProfile("sine", torque_nm=5.0, frequency_hz=0.5), np.zeros(n))
@@ -239,5 +241,9 @@ def test_observer_vs_direct_under_stick_slip():
         assert rms(err[valid & near]) > 3 * rms(err[valid & ~near])
         assert np.max(np.abs(err[valid & stuck])) < PAPER.beta_s + 0.2
     r_obs, r_dir = totals["observer"], totals["direct"]
-    assert abs(r_obs - r_dir) < 0.15 * max(r_obs, r_dir)
+    assert r_obs < r_dir
+    plain = ob.design_luenberger(PAPER, DT, predict_while_stopped=False)
+    est = ob.observer_replay(plain, run["voltage_v"], run["angle_rad"], run["current_a"])
+    off = rms((est["rider_torque_nm"] - run["tau"])[valid])
+    assert abs(off - r_dir) < 0.15 * max(off, r_dir)  # the same detector, the same ambiguity
     assert 0.3 < r_obs < 1.2  # the friction ambiguity, not noise, sets the level

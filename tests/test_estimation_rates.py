@@ -89,45 +89,34 @@ RIDER_3HZ = RiderProfile("sine", torque_nm=5.0, frequency_hz=3.0, start_s=0.2)
 
 def test_three_hertz_rider_sine_within_1_nm():
     """Issue 13: a 3 Hz, 5 N m rider sine: observer RMS 3.3 N m. The default estimator
-    (Luenberger, designed at 0.23 of the 0.2 s bound) within 1.0 N m at 100 Hz against the
-    rig's mean torque over the sample (0.91); against the torque at the sample's time, the
-    issue's oracle, it is not (1.22, the strict xfail below)."""
-    assert rms_after(replay(100.0, 3.0, RIDER_3HZ), "luenberger") < 1.0
+    (Luenberger, its pair at 0.17 of the 0.2 s bound, the stop predictor on) within 1.0 N m
+    at 100 Hz against the torque at the sample's own time (0.905; the issue's oracle: its
+    Kalman 0.9 N m is ours against it) and against the rig's mean over the sample (0.64)."""
+    out = replay(100.0, 3.0, RIDER_3HZ)
+    assert rms_after(out, "luenberger", truth="instant") < 1.0
+    assert rms_after(out, "luenberger") < 1.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap (issue 13 item 6): against the torque at the sample's own time (the "
-    "issue's oracle: its Kalman 0.9 N m is ours against it, 0.93; 0.68 against the mean over "
-    "the sample) the default Luenberger is 1.22 N m at 100 Hz (was 1.27). What is left is "
-    "the friction detector at the reversals: stuck is known only after 30 ms without a "
-    "count, motion after 2.5 counts; told the simulator's true direction instead, the same "
-    "design gives 0.60 (bench/bench_estimation.py, issue-13 rows).",
-)
-def test_three_hertz_rider_sine_within_1_nm_of_the_torque_at_the_sample():
-    assert rms_after(replay(100.0, 3.0, RIDER_3HZ), "luenberger", truth="instant") < 1.0
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap (issue 13 item 6): against the torque at the sample's time the "
-    "Luenberger is 1.22 / 1.26 / 1.30 N m at 100 Hz / 200 Hz / 1 kHz (was 1.27 / 1.46 / "
-    "1.60): its linear part is now rate-invariant (11.1 ms lag at each rate, "
-    "ObserverSpec.lag_s), what still grows with the rate is the error around the sticks "
-    "(0.60 / 0.62 / 0.66 with the true friction direction). Setting the estimate to the "
-    "band's centre while stuck makes it 1.11 at every rate, deciding stuck after 2 count "
-    "intervals 1.04 / 0.93 / 0.96; each costs up to 18 % on the closed-loop scenarios, so "
-    "neither is shipped (docs/estimation.md, 'What to do while stuck').",
-)
 def test_three_hertz_rider_sine_no_worse_at_higher_rates():
     """Issue 13 item 6, against the one truth every rate shares, the torque at the sample's
-    time (the mean over the last sample is dt/2 old: 5 ms of lag credited to 100 Hz only)."""
+    time (the mean over the last sample is dt/2 old: 5 ms of lag credited to 100 Hz only):
+    0.905 / 0.883 / 0.908 N m at 100 Hz / 200 Hz / 1 kHz. 2 % is left for the noise of one
+    seed per rate."""
     at = {
         rate: rms_after(replay(rate, 3.0, RIDER_3HZ), "luenberger", truth="instant")
         for rate in (100.0, 200.0, 1000.0)
     }
-    assert at[200.0] <= at[100.0] * 1.05, at
-    assert at[1000.0] <= at[100.0] * 1.05, at
+    assert at[100.0] < 1.0, at
+    assert at[200.0] <= at[100.0] * 1.02, at
+    assert at[1000.0] <= at[100.0] * 1.02, at
+
+
+def test_the_stop_predictor_is_what_brings_the_sine_within_1_nm():
+    """The same run with the predictor off (the filter relaxing to the band's centre while
+    the bar is stopped) is above 1 N m at 100 Hz: the gain is the predictor's, not the
+    faster pair's alone."""
+    out = replay(100.0, 3.0, RIDER_3HZ, predict_while_stopped=False)
+    assert rms_after(out, "luenberger", truth="instant") > 1.0
 
 
 # The step spec (0.2 s in the 2 % band noise-free, < 5 %) at 100 Hz, 200 Hz and 1 kHz with

@@ -109,10 +109,10 @@ def test_spec_maps_to_the_textbook_second_order_pair():
     s = np.log(poles[:2]) / DT
     assert -s[0].real / abs(s[0]) == pytest.approx(zeta, rel=1e-12)
     sigma = -s[0].real
-    # the continuous pair's 2 % envelope at the design time: 0.23 of the spec's 0.2 s
-    assert spec.design_settling_time_s(DT) == pytest.approx(0.046)
+    # the continuous pair's 2 % envelope at the design time: 0.17 of the spec's 0.2 s
+    assert spec.design_settling_time_s(DT) == pytest.approx(0.034)
     sigma_c = spec.decay_rate(DT)
-    assert math.exp(-sigma_c * 0.046) / math.sqrt(1 - zeta**2) == pytest.approx(0.02)
+    assert math.exp(-sigma_c * 0.034) / math.sqrt(1 - zeta**2) == pytest.approx(0.02)
     assert spec.lag_s(DT) == pytest.approx(2 * zeta / (sigma_c / zeta))  # 2ζ/ω_n
     assert sigma >= 20.0  # field notes: ζω_n ≥ 20 s⁻¹ for 0.2 s
     np.testing.assert_array_equal(poles[2:], [0.0, 0.0])
@@ -184,7 +184,10 @@ def test_spec_met_with_sensor_noise_in_the_5_percent_band():
         settling, overshoot = ob.response_metrics(t, tau_hat, 10.0, band=0.05)
         assert settling <= 0.2
         assert overshoot < 0.05
-        assert np.std(tau_hat[-60:]) < 0.05  # N m: noise after settling
+        # noise after settling, mostly the encoder's quantum: 0.083 N m with the pair at 0.17
+        # of the spec (0.049 at 0.23, before issue 13's 3 Hz sine asked for a faster one);
+        # the bound is 1 % of the step, a fifth of the 5 % band
+        assert np.std(tau_hat[-60:]) < 0.1
 
 
 def test_error_from_an_initial_error_decays_as_the_designed_pair():

@@ -124,11 +124,13 @@ def build_estimators(
     direct_cutoff_hz: float,
     coulomb_nm: tuple[float, float] | None = None,
     delay_s: float = 0.0,
+    predict_while_stopped: bool | None = None,
 ) -> EstimatorBank:
     """Every registered estimator exactly as the console runs them (the offline
     ``countersteer estimate`` uses this too, so its columns equal the live ones).
     ``coulomb_nm``: identified ``(f₊, f₋)`` (default ``β_s`` both); ``delay_s``: the
-    identified command→measurement delay (PARAMS.json), designed into both observers.
+    identified command→measurement delay (PARAMS.json), designed into both observers;
+    ``predict_while_stopped``: the observers' stop predictor (None: their default).
     Raises ValueError on an impossible specification."""
     spec = ob.ObserverSpec(settling_time_s=observer.settling_time_s, overshoot=observer.overshoot)
     poles = None if observer.poles is None else np.asarray(observer.poles, dtype=complex)
@@ -156,6 +158,7 @@ def build_estimators(
         torque_random_walk_nm_per_sqrt_s=torque_random_walk_nm_per_sqrt_s,
         direct_cutoff_hz=direct_cutoff_hz,
         delay_s=delay_s,
+        predict_while_stopped=predict_while_stopped,
     )
     return EstimatorBank({e.name: e.value.design(context) for e in ESTIMATORS})
 
