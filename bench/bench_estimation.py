@@ -503,8 +503,9 @@ def main() -> int:
         "",
         "## Issue 13: rates, a fast rider, an imperfect rig (the console's estimator bank)",
         "",
-        "Observer designed at 0.23 of the 0.2 s bound (ObserverSpec.settling_margin), its pair "
-        "placed by its lag at each rate (observer.spec_to_poles), breakaway clamp on. RMS in "
+        f"Observer designed at {ob.ObserverSpec().settling_margin:g} of the 0.2 s bound "
+        "(ObserverSpec.settling_margin), its pair placed by its lag at each rate "
+        "(observer.spec_to_poles), breakaway clamp and stop predictor on. RMS in "
         "N m after 0.5 s, against the rig's mean torque over the sample (dt/2 old: it credits "
         "a coarse rate) and against the torque at the sample's own time (the same truth at "
         "every rate); the last three rows are a diagnostic, the friction detector's direction "

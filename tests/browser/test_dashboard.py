@@ -165,7 +165,9 @@ def test_estop_from_the_keyboard_with_focus_in_a_field(page: Page, api: httpx.Cl
     page.focus("#gains-kd")  # typing in a form must not swallow the e-stop key
     page.keyboard.press("Escape")
     expect(page.locator("#mode")).to_have_text("ESTOP", timeout=2000)
-    assert api.get("/api/status").json()["mode"] == "ESTOP"
+    # the badge switches on the local action (issue 15 item 3), before the server has
+    # answered the e-stop request: the server's own mode is waited for, not read at once
+    assert wait_for_mode(api, "ESTOP", timeout_s=2.0), api.get("/api/status").json()["mode"]
     expect(page.locator("#fault")).to_be_visible()
     expect(page.locator("#fault-code")).not_to_be_empty()
     expect(page.locator("#fault-remedy")).not_to_be_empty()
