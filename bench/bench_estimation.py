@@ -313,18 +313,9 @@ def linear_step_table() -> list[str]:
 
 
 def _bank(dt: float, **kwargs):
-    from backend.control.blocks import ObserverConfig, build_estimators
+    from backend.control.blocks import estimators_from_settings
 
-    obs = _SETTINGS.observer
-    return build_estimators(
-        plant=PLANT,
-        dt=dt,
-        observer=ObserverConfig("luenberger", obs.settling_time_s, obs.overshoot, None),
-        sensors=_SENSORS,
-        torque_random_walk_nm_per_sqrt_s=obs.torque_random_walk_nm_per_sqrt_s,
-        direct_cutoff_hz=_SETTINGS.direct.derivative_cutoff_hz,
-        **kwargs,
-    )
+    return estimators_from_settings(_SETTINGS, plant=PLANT, dt=dt, sensors=_SENSORS, **kwargs)
 
 
 def _bank_replay(

@@ -183,21 +183,17 @@ def replay_rms(settings, dt, samples, coulomb_nm, delay_s: float) -> dict[str, f
     """The live bank's observers, designed with ``coulomb_nm`` and ``delay_s``, replayed on
     ``samples`` (RUN.csv convention); RMS against the rig's true torque after 0.5 s."""
     from backend.control.blocks import (
-        ObserverConfig,
-        build_estimators,
+        estimators_from_settings,
         estimators_initial,
         estimators_step,
     )
     from backend.rigfile import default_plant, load_handlebar_toml
 
-    obs = settings.observer
-    bank = build_estimators(
+    bank = estimators_from_settings(
+        settings,
         plant=default_plant(),
         dt=dt,
-        observer=ObserverConfig("luenberger", obs.settling_time_s, obs.overshoot, None),
         sensors=load_handlebar_toml(),
-        torque_random_walk_nm_per_sqrt_s=obs.torque_random_walk_nm_per_sqrt_s,
-        direct_cutoff_hz=settings.direct.derivative_cutoff_hz,
         coulomb_nm=coulomb_nm,
         delay_s=delay_s,
     )

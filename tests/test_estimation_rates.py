@@ -1,13 +1,12 @@
 """Rider-torque estimation at any rate, fast rider inputs, imperfect rigs (issue 13, items 1,
-2 and 6): the console's estimator bank (backend.control.blocks.build_estimators with the
+2 and 6): the console's estimator bank (backend.control.blocks.estimators_from_settings with the
 shipped settings) on runs of the rig simulator, the simulator's truth as the oracle."""
 
 import numpy as np
 import pytest
 
 from backend.control.blocks import (
-    ObserverConfig,
-    build_estimators,
+    estimators_from_settings,
     estimators_initial,
     estimators_step,
 )
@@ -22,16 +21,7 @@ SETTINGS = load_settings()
 
 
 def bank(dt, **kwargs):
-    obs = SETTINGS.observer
-    return build_estimators(
-        plant=PLANT,
-        dt=dt,
-        observer=ObserverConfig("luenberger", obs.settling_time_s, obs.overshoot, None),
-        sensors=SENSORS,
-        torque_random_walk_nm_per_sqrt_s=obs.torque_random_walk_nm_per_sqrt_s,
-        direct_cutoff_hz=SETTINGS.direct.derivative_cutoff_hz,
-        **kwargs,
-    )
+    return estimators_from_settings(SETTINGS, plant=PLANT, dt=dt, sensors=SENSORS, **kwargs)
 
 
 def replay(rate_hz, duration_s, rider, voltage_v=0.0, imperfections=None, **kw):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from core import transparency as tr
 from core import vehicle as vh
 from core.estimators import ESTIMATORS, OBSERVER_KINDS, EstimatorContext
 from core.handlebar import HandlebarParams
+
+if TYPE_CHECKING:
+    from backend.settings import Settings
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,34 @@ def build_estimators(
         predict_while_stopped=predict_while_stopped,
     )
     return EstimatorBank({e.name: e.value.design(context) for e in ESTIMATORS})
+
+
+def estimators_from_settings(
+    settings: Settings,
+    *,
+    plant: HandlebarParams,
+    dt: float,
+    sensors: HandlebarConfig,
+    coulomb_nm: tuple[float, float] | None = None,
+    delay_s: float = 0.0,
+    predict_while_stopped: bool | None = None,
+) -> EstimatorBank:
+    """:func:`build_estimators` with the estimator settings of ``settings`` ([observer]:
+    the specification and the Kalman's random walk; [direct]: the cutoff), as the console
+    designs them. The observers' design does not depend on ``[observer] kind`` (every
+    registered estimator is built; the kind picks the one that feeds the bike)."""
+    obs = settings.observer
+    return build_estimators(
+        plant=plant,
+        dt=dt,
+        observer=ObserverConfig(obs.kind, obs.settling_time_s, obs.overshoot, None),
+        sensors=sensors,
+        torque_random_walk_nm_per_sqrt_s=obs.torque_random_walk_nm_per_sqrt_s,
+        direct_cutoff_hz=settings.direct.derivative_cutoff_hz,
+        coulomb_nm=coulomb_nm,
+        delay_s=delay_s,
+        predict_while_stopped=predict_while_stopped,
+    )
 
 
 def build_design(

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from backend.control.blocks import ObserverConfig, build_estimators, controller_from_settings
+from backend.control.blocks import controller_from_settings, estimators_from_settings
 from backend.rig.sim_drive import default_sim_params
 from backend.rigfile import load_handlebar_toml
 from backend.settings import Settings
@@ -51,18 +51,8 @@ def loop_blocks(settings: Settings, kind: str, speed_m_s: float) -> LoopBlocks:
     dt = 1.0 / settings.loop.rate_hz
     bank_kind, tr_gains = controller_from_settings(settings)
     del bank_kind
-    estimators = build_estimators(
-        plant=plant,
-        dt=dt,
-        observer=ObserverConfig(
-            kind=settings.observer.kind,
-            settling_time_s=settings.observer.settling_time_s,
-            overshoot=settings.observer.overshoot,
-            poles=None,
-        ),
-        sensors=load_handlebar_toml(),
-        torque_random_walk_nm_per_sqrt_s=settings.observer.torque_random_walk_nm_per_sqrt_s,
-        direct_cutoff_hz=settings.direct.derivative_cutoff_hz,
+    estimators = estimators_from_settings(
+        settings, plant=plant, dt=dt, sensors=load_handlebar_toml()
     )
     est = estimators.luenberger if settings.observer.kind == "luenberger" else estimators.kalman
     bank = ctl.design_bank(
