@@ -102,6 +102,48 @@ def trade_off_rows(settings: Settings, rows: tuple[tuple[Any, ...], ...]) -> lis
     return lines
 
 
+# (loop rate [Hz], inversion horizon N): the shipped tuning at the shipped rate, then faster
+# loops (the same T_e, f_d, DOB order: continuous quantities) with the horizon they need
+RATES = ((100.0, 1), (200.0, 1), (200.0, 2), (500.0, 1), (500.0, 3), (500.0, 5))
+
+
+def rate_rows(settings: Settings) -> list[str]:
+    """The transparent loop at other loop rates (issue 12's extra-sample target): pole grid
+    with no, one, and 10 ms of extra measurement delay; the nonlinear step at 20 m/s without
+    and with one extra sample; the linear bandwidth."""
+    lines = []
+    f_hz = np.linspace(0.05, 6.0, 300)
+    for rate, n_h in RATES:
+        tuned = settings.model_copy(
+            update={
+                "loop": settings.loop.model_copy(update={"rate_hz": rate}),
+                "controller": settings.controller.model_copy(update={"horizon_samples": n_h}),
+            }
+        )
+        ten_ms = round(0.010 * rate)
+        delays = tuple(dict.fromkeys((0, 1, ten_ms)))
+        grid = hs.robustness_grid(tuned, "transparent", SPEEDS, delays=delays)
+        cells = []
+        for d in (0, 1, ten_ms):
+            pts = [p for p in grid if p.delay_samples == d]
+            bad = sum(not p.stability.stable for p in pts)
+            cells.append(f"{bad} ({max(p.stability.rig_radius for p in pts):.4f})")
+        r0 = hs.step_case(tuned, "transparent", 20.0)
+        r1 = hs.step_case(tuned, "transparent", 20.0, delay_samples=1)
+        tail = r1.trace.time_s > r1.trace.time_s[-1] - 1.0
+        spread = float(np.ptp((r1.trace.steer_ref_rad - r1.trace.steer_angle_rad)[tail]))
+        bounded = r1.stable and spread < 0.010
+        bws = [hs.bandwidth_hz(f_hz, hs.bode(tuned, "transparent", v, f_hz)) for v in SPEEDS]
+        chatter = float(np.sqrt(np.mean(np.diff(r0.trace.voltage_v) ** 2)))
+        lines.append(
+            f"| {rate:g} Hz | {n_h} ({1e3 * n_h / rate:g} ms) | {cells[0]} | {cells[1]} | "
+            f"{cells[2]} | {pct(r0.rms_share)}, {mrad(r0.peak_rad)}, {chatter:.2f} V | "
+            f"{verdict(bounded)}: {pct(r1.rms_share)}, {mrad(r1.peak_rad)} | "
+            f"{bws[0]:.2f} / {bws[1]:.2f} |"
+        )
+    return lines
+
+
 def main() -> int:
     if "--trade-off-rows" in sys.argv[1:]:  # only the rows of TRADE_OFF[from:], printed
         start = int(sys.argv[sys.argv.index("--trade-off-rows") + 1])
@@ -256,6 +298,25 @@ def main() -> int:
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += trade_off_rows(settings, TRADE_OFF)
+    lines += [
+        "",
+        "## Loop rate (transparent): the extra sample at 100, 200 and 500 Hz",
+        "",
+        "The shipped tuning (T_e, f_d and the DOB order are continuous quantities) at other "
+        "loop rates, with the horizon N each rate needs: N = 1 inverts the sampled plant in "
+        "one step, which cancels its sampling zero, and above 100 Hz that zero lies outside "
+        "the unit circle (an alternating mode at the Nyquist rate). Pole grid as above: "
+        "unstable points of 648 (worst radius) with no extra delay, one extra sample (1/rate) "
+        "and 10 ms extra. Steps: nonlinear rig, 20 m/s, τ̂ feeds the bike, RMS and peak "
+        "[mrad], and the command's sample-to-sample change RMS Δu (the alternating mode shows "
+        "there: the bar filters it out of the angle); with one extra sample, whether it "
+        "stayed bounded.",
+        "",
+        "| rate | N | unstable, no delay | unstable, +1 sample | unstable, +10 ms | step, Δu | "
+        "step, +1 sample | bandwidth 20 / 8 m/s [Hz] |",
+        "|---|---|---|---|---|---|---|---|",
+        *rate_rows(settings),
+    ]
     lines += [
         "",
         "The three rows with κ or α ≠ their defaults are Nelder–Mead minima of the worst |z| "

@@ -302,14 +302,15 @@ def robustness_grid(
     damping: tuple[float, ...] = HAND_DAMPING,
     inertia: tuple[float, ...] = HAND_INERTIA,
     factors: tuple[float, ...] = PARAM_FACTORS,
+    delays: tuple[int, ...] = (0, 1),
 ) -> list[GridPoint]:
-    """Poles over J_eq, β'_eq ±30 %, hands (k, c, J_hand) and 0/1 extra delay (β_s is
-    nonlinear: the nonlinear step cases cover it)."""
+    """Poles over J_eq, β'_eq ±30 %, hands (k, c, J_hand) and ``delays`` extra samples of
+    measurement delay (β_s is nonlinear: the nonlinear step cases cover it)."""
     nominal = default_sim_params().plant
     blocks = {speed: loop_blocks(settings, kind, speed) for speed in speeds}
     out = []
     for speed, fj, fb, k, c, jh, d in itertools.product(
-        speeds, factors, factors, stiffness, damping, inertia, (0, 1)
+        speeds, factors, factors, stiffness, damping, inertia, delays
     ):
         plant = replace(
             nominal,
