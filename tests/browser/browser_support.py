@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -138,6 +139,12 @@ class PageRecord:
     console: list[str] = field(default_factory=list)
 
 
+OFF_MACHINE = re.compile(
+    r"^(?!(?:https?|wss?)://(?:127\.0\.0\.1|localhost)(?::\d+)?(?:/|$)|data:|blob:)"
+)
+"""URLs that are not this machine's (nor inline data): the ones the guard refuses."""
+
+
 def open_page(browser, base_url: str, record: PageRecord, *, view3d: bool = False):  # type: ignore[no-untyped-def]
     """A fresh context (own storage) that refuses and records any request off this machine.
 
@@ -156,14 +163,15 @@ def open_page(browser, base_url: str, record: PageRecord, *, view3d: bool = Fals
     )
 
     def guard(route) -> None:  # type: ignore[no-untyped-def]
-        host = route.request.url.split("/")[2].split(":")[0]
-        if host in ("127.0.0.1", "localhost") or route.request.url.startswith("data:"):
-            route.continue_()
-        else:
-            record.external_requests.append(route.request.url)
-            route.abort()
+        record.external_requests.append(route.request.url)
+        route.abort()
 
-    context.route("**/*", guard)
+    # Only requests off this machine are intercepted (the pattern is matched in Playwright's
+    # driver). An intercepted request waits for this handler, which the sync API runs only
+    # while the test is inside a Playwright call: with "**/*", every request of the page,
+    # its heartbeats included, stalled while a test slept or polled the server with httpx,
+    # and the lease lapsed (the "3D window stops beating" of issue 15 was this).
+    context.route(OFF_MACHINE, guard)
     page = context.new_page()
     page.on("pageerror", lambda e: record.errors.append(str(e)))
     page.on("console", lambda m: record.console.append(f"{m.type}: {m.text}"))

@@ -6,7 +6,6 @@ from __future__ import annotations
 import time
 
 import httpx
-import pytest
 from browser_support import PageRecord, Server, bring_to_idle, open_page
 from playwright.sync_api import expect
 
@@ -119,20 +118,14 @@ HIDE = """() => {
 }"""
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known gap (issue 15): in the full suite, and 2-3 of 5 runs alone on this 2-core "
-    "machine, the 3D window's heartbeats stop once the dashboard page is hidden: its worker's "
-    "3 beats stay in flight without their 1 s abort firing (the worker's timers do not run) "
-    "and the lease lapses; cause not found. The 3D window's first seconds (software WebGL "
-    "starting) also stall every page's requests ~4 s, which the test now waits out.",
-)
 def test_the_3d_window_holds_the_lease_while_the_dashboard_tab_is_hidden(
     browser, server: Server, record: PageRecord, api: httpx.Client
 ) -> None:
     """A hidden dashboard drops the lease (its e-stop is not in front of the operator); the 3D
     view in a window of its own is the dashboard's 3D layout, with the status bar and the
-    e-stop, and holds the lease itself."""
+    e-stop, and holds the lease itself. (Until the harness routed only off-machine requests,
+    this failed in 2-3 of 5 runs: every request of the pages waited for the Python side's
+    route handler, which does not run while the test sleeps; see open_page.)"""
     context, dash = open_page(browser, server.url, record)
     try:
         dash.wait_for_function(f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive")
@@ -149,10 +142,9 @@ def test_the_3d_window_holds_the_lease_while_the_dashboard_tab_is_hidden(
         expect(view.locator("#viser-frame")).to_be_visible(timeout=10000)
         expect(view.locator("#viser-open")).to_be_hidden()
         timeout_s = api.get("/api/status").json()["operator"]["timeout_s"]
-        # Headless chromium's software WebGL starting up stalls the whole browser for seconds on
-        # 2 cores (measured: every page's requests ~4 s, the server unaffected), and the 3D
-        # page's beats abort meanwhile. That start is not this test's subject: it begins once
-        # the 3D page has beaten without a failure for a timeout.
+        # The 3D page's start (software WebGL) is not this test's subject: it begins once the
+        # 3D page has beaten without a failure for a timeout (2.0-2.2 s measured, no failed
+        # beat, idle and with two CPU hogs).
         _wait_beating_steadily(view, timeout_s)
         dash.evaluate(HIDE)
         sent = dash.evaluate(f"{JS}.operator.sent")
@@ -194,3 +186,28 @@ def _wait_beating_steadily(page, timeout_s: float, within_s: float = 30.0) -> No
         assert time.monotonic() < deadline, (
             f"the page never beat steadily: {sent} sent, {failed} failed"
         )
+
+
+def test_the_harness_refuses_requests_off_the_machine_and_not_the_consoles(
+    browser, server: Server
+) -> None:
+    """The guard every browser test relies on ("nothing was asked of the internet") still
+    catches an off-machine request, now that only such URLs are intercepted; the page's own
+    requests meanwhile are not held by it (a heartbeat answers while the test sleeps)."""
+    own = PageRecord()
+    context, pg = open_page(browser, server.url, own)
+    try:
+        pg.wait_for_function(f"{JS} && {JS}.operator.lease && {JS}.operator.lease.alive")
+        pg.evaluate("fetch('https://example.com/x').catch(() => null)")
+        pg.wait_for_function("true")  # one round trip to Playwright: the handler has run
+        deadline = time.monotonic() + 5.0
+        while not own.external_requests:
+            assert time.monotonic() < deadline, "the off-machine request was not intercepted"
+            pg.wait_for_timeout(50)
+        assert own.external_requests == ["https://example.com/x"]
+        sent = pg.evaluate(f"{JS}.operator.sent")
+        time.sleep(1.0)  # no Playwright call: an intercepted beat would wait here
+        assert pg.evaluate(f"{JS}.operator.sent") > sent
+        assert pg.evaluate(f"{JS}.operator.failed") == 0
+    finally:
+        context.close()
