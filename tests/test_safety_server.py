@@ -16,6 +16,7 @@ import signal
 import socket
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -72,6 +73,21 @@ SHARED_ENV = {
 }
 
 
+class _GetsRetryARefusal(httpx.Client):
+    """GETs that try again after a reset. At its connection cap the server refuses a new
+    connection by aborting it before reading a byte (by design, and what these floods test),
+    so a GET that met one was never served; it failed once in CI right after a flood test
+    (`GET /api/status`: "Connection reset by peer" on a fresh connection)."""
+
+    def get(self, url: Any, **kw: Any) -> httpx.Response:  # type: ignore[override]
+        for _ in range(4):
+            try:
+                return super().get(url, **kw)
+            except (httpx.ReadError, httpx.RemoteProtocolError):
+                time.sleep(0.2)
+        return super().get(url, **kw)  # the fifth: its error is the test's
+
+
 @pytest.fixture(scope="module")
 def shared(tmp_path_factory):
     """One console for the load, limit and CLI tests (each brings it back to RUN itself)."""
@@ -81,7 +97,7 @@ def shared(tmp_path_factory):
     # no kept-alive connections: the floods here close idle ones, and a pooled one reused
     # after that is a reset, not an answer
     srv.client.close()
-    srv.client = httpx.Client(
+    srv.client = _GetsRetryARefusal(
         base_url=srv.url,
         headers=srv.headers,
         timeout=10.0,
