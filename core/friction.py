@@ -36,8 +36,9 @@ import numpy as np
 
 STUCK = 0
 
-# One count of the shipped 40000-count encoder per 3-sample window at 100 Hz [rad/s].
-_DEFAULT_COUNT_SPEED = 2.0 * math.pi / 40000 / (3 * 0.01)
+# One count of the shipped 40000-count encoder [rad], and per 3-sample window at 100 Hz [rad/s].
+_DEFAULT_COUNT_RAD = 2.0 * math.pi / 40000
+_DEFAULT_COUNT_SPEED = _DEFAULT_COUNT_RAD / (3 * 0.01)
 WINDOW_S = 0.03
 """The motion window as a time (3 samples at 100 Hz): at any rate the detector then
 decides on the same velocities and the same time span (issue 13: at 1 kHz a 3-sample window
@@ -66,7 +67,7 @@ class FrictionParams:
     window_samples: int = 3
     coulomb_pos_nm: float | None = None  # dry friction turning positive; None: beta_s
     coulomb_neg_nm: float | None = None  # turning negative; None: beta_s
-    count_rad: float = 2.0 * math.pi / 40000  # one encoder count (the stop predictor's unit)
+    count_rad: float = _DEFAULT_COUNT_RAD  # one encoder count (the stop predictor's unit)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.beta_s) and self.beta_s >= 0.0):
@@ -305,6 +306,14 @@ class StopPredictor:
         """``M``: samples in the trend window (at least 2, so a slope exists)."""
         return max(2, round(self.trend_window_s / dt))
 
+    def gap_min_samples(self, dt: float) -> int:
+        """``gap_min_s`` in samples (at least one)."""
+        return max(1, math.ceil(self.gap_min_s / dt - 1e-9))
+
+    def settle_samples(self, dt: float) -> int:
+        """``idle_settle_s`` in samples: idle this many samples, the drive has settled."""
+        return math.ceil(self.idle_settle_s / dt - 1e-9)
+
 
 @dataclass(frozen=True)
 class StopPredictorState:
@@ -348,7 +357,7 @@ def stop_predictor_initial_state(
         count_angle_rad=float(angle_rad),
         since_count=0,
         last_interval=0,
-        idle_samples=math.ceil(p.idle_settle_s / dt - 1e-9),
+        idle_samples=p.settle_samples(dt),
         anchor_torque_nm=None,
         anchor_slope_nm_per_s=0.0,
         recent=(float(torque_nm),) * (p.trend_samples(dt) + 1),
@@ -394,7 +403,7 @@ def stop_predictor_step(
     idle = abs(voltage_v) <= p.idle_voltage_v
     idle_samples = s.idle_samples + 1 if idle else 0
     if abs(angle_rad - s.count_angle_rad) >= 0.5 * count_rad:
-        settled = idle_samples * dt >= p.idle_settle_s - 1e-12
+        settled = idle_samples >= p.settle_samples(dt)
         state = StopPredictorState(
             count_angle_rad=float(angle_rad),
             since_count=0,
@@ -407,9 +416,8 @@ def stop_predictor_step(
         return state, float(filtered_nm)
     since = s.since_count + 1
     state = replace(s, since_count=since, idle_samples=idle_samples, recent=recent)
-    gap_min = max(1, math.ceil(p.gap_min_s / dt - 1e-9))
     stopped = stuck or (
-        s.last_interval > 0 and since >= max(p.gap_factor * s.last_interval, gap_min)
+        s.last_interval > 0 and since >= max(p.gap_factor * s.last_interval, p.gap_min_samples(dt))
     )
     if not stopped or not idle or s.anchor_torque_nm is None:
         return state, float(filtered_nm)

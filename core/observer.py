@@ -392,14 +392,21 @@ def equilibrium_torque(plant: HandlebarParams) -> tuple[float, float]:
     )
 
 
-def _breakaway_clamp(
+def _dry_friction_dominates(
     plant: HandlebarParams, friction: fr.FrictionParams, requested: bool | None
 ) -> bool:
-    """On by default when the dry friction exceeds the viscous torque the direction detector
-    cannot see (``min(f₊, f₋) > β' ω_on``)."""
+    """The default of the breakaway clamp and of the stop predictor: on when the dry
+    friction exceeds the viscous torque the direction detector cannot see
+    (``min(f₊, f₋) > β' ω_on``); ``requested`` overrides."""
     if requested is not None:
         return bool(requested)
     return min(friction.friction_nm) > plant.beta_eq_prime * friction.omega_on_rad_s
+
+
+def _stop_predictor(
+    plant: HandlebarParams, friction: fr.FrictionParams, requested: bool | None
+) -> fr.StopPredictor | None:
+    return fr.StopPredictor() if _dry_friction_dominates(plant, friction, requested) else None
 
 
 def _check_poles(poles: np.ndarray, n: int) -> np.ndarray:
@@ -512,11 +519,9 @@ def design_luenberger(
         friction=friction,
         structure=structure,
         spec=spec,
-        breakaway_clamp=_breakaway_clamp(plant, friction, breakaway_clamp),
+        breakaway_clamp=_dry_friction_dominates(plant, friction, breakaway_clamp),
         equilibrium_torque=equilibrium_torque(plant),
-        stop_predictor=fr.StopPredictor()
-        if _breakaway_clamp(plant, friction, predict_while_stopped)
-        else None,
+        stop_predictor=_stop_predictor(plant, friction, predict_while_stopped),
     )
 
 
@@ -628,11 +633,9 @@ def design_kalman(
         covariance=P,
         process_noise=Q,
         measurement_noise=R,
-        breakaway_clamp=_breakaway_clamp(plant, friction, breakaway_clamp),
+        breakaway_clamp=_dry_friction_dominates(plant, friction, breakaway_clamp),
         equilibrium_torque=equilibrium_torque(plant),
-        stop_predictor=fr.StopPredictor()
-        if _breakaway_clamp(plant, friction, predict_while_stopped)
-        else None,
+        stop_predictor=_stop_predictor(plant, friction, predict_while_stopped),
     )
 
 
