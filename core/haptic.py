@@ -147,4 +147,4 @@ def redesign_transparency(
     fresh = tr.transparency_initial_state(bank.transparency, theta_rad, current_a)
     z = np.array(fresh.z_hat)
     z[tr.Z_DIST] = old[tr.Z_DIST]
-    return replace(s, controller=replace(s.controller, transparency=tr.TransparencyState(z)))
+    return replace(s, controller=replace(s.controller, transparency=replace(fresh, z_hat=z)))

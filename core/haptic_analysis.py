@@ -127,16 +127,23 @@ def closed_loop(
     controller: ControllerRealization,
     dt: float,
     hands: Hands | None = None,
-    delay_samples: int = 0,
+    delay_samples: float = 0,
     delayed: tuple[str, ...] = ("estimator", "controller"),
 ) -> ClosedLoop:
     """Assemble the loop (module docstring). ``plant`` is the *true* rig; the estimator and the
-    controller carry the plant they were designed for. ``delayed`` names who reads the
-    delayed measurement (the others read it at the tick): a diagnosis of which path fails."""
+    controller carry the plant they were designed for (and the delay they were designed for:
+    a delay-aware estimator's voltage delay line is part of the loop). ``delay_samples``: how
+    late the measurement is, in samples, whole or not (a fraction ``f`` reads the plant at
+    ``t_k − f dt``, exact ZOH over the sub-interval). ``delayed`` names who reads the delayed
+    measurement (the others read it at the tick): a diagnosis of which path fails."""
     if not set(delayed) <= {"estimator", "controller"}:
         raise ValueError(f"delayed must name 'estimator' and/or 'controller', got {delayed!r}")
-    if isinstance(delay_samples, bool) or not isinstance(delay_samples, int) or delay_samples < 0:
-        raise ValueError(f"delay_samples must be a non-negative integer, got {delay_samples!r}")
+    if (
+        isinstance(delay_samples, bool)
+        or not isinstance(delay_samples, int | float)
+        or not (math.isfinite(delay_samples) and delay_samples >= 0)
+    ):
+        raise ValueError(f"delay_samples must be a non-negative number, got {delay_samples!r}")
     if abs(estimator.dt - dt) > 1e-12 or abs(bike.dt - dt) > 1e-12:
         raise ValueError("estimator, bike and loop must share one sample time")
     hands = hands or Hands()
@@ -147,11 +154,25 @@ def closed_loop(
     Cy[0, 2] = 1.0  # θ_h
     Cy[1, 1] = 1.0  # i
     n_c = controller.A.shape[0]
-    D = delay_samples
-    # offsets in S
+    whole = math.floor(delay_samples + 1e-12)
+    frac = max(float(delay_samples) - whole, 0.0)
+    frac = 0.0 if frac < 1e-9 else frac
+    # the measurement delay line: whole samples of [θ_h, i]; with a fraction f, the plant
+    # state at f dt before each of the last whole + 1 ticks (3 each)
+    slots, slot = (whole, 2) if frac == 0.0 else (whole + 1, 3)
+    # the estimator's own voltage delay line (delay-aware design): u_{k−2} … u_{k−m_e−2}
+    n_uh = 0 if estimator.delay_s == 0.0 else estimator.delay_samples + 1
     nb = bike.n_dynamic
     c_delta = np.asarray(bike.C)[_DELTA, :nb]
-    sizes = {"xp": 3, "buf": 2 * D, "xo": estimator.Ad.shape[0], "xb": nb, "xi": n_c, "u": 1}
+    sizes = {
+        "xp": 3,
+        "buf": slots * slot,
+        "uh": n_uh,
+        "xo": estimator.Ad.shape[0],
+        "xb": nb,
+        "xi": n_c,
+        "u": 1,
+    }
     off: dict[str, slice] = {}
     pos = 0
     for key, size in sizes.items():
@@ -167,20 +188,29 @@ def closed_loop(
     # every quantity of tick k as [matrix over S_{k-1} | column for τ_r,k]
     xp_now, u_prev = sel("xp"), sel("u")
     y_now = Cy @ xp_now
-    if D == 0:
+    buf = sel("buf")  # oldest first
+    if slots == 0:
         y = y_now
-        buf_new = np.zeros((0, n))
-    else:
-        buf = sel("buf")  # oldest first: [y(t_{k−D}), …, y(t_{k−1})]
+    elif frac == 0.0:  # [y(t_{k−D}), …, y(t_{k−1})]
         y = buf[0:2]
-        buf_new = np.vstack([buf[2:], y_now])
+    else:  # [x(t_{k−m} − f dt), …, x(t_k − f dt)]
+        y = Cy @ buf[0:3]
     n_o = estimator.Ad.shape[0]
     IMC = np.eye(n_o) - estimator.gain @ estimator.C
     y_est = y if "estimator" in delayed else y_now
     y_ctl = y if "controller" in delayed else y_now
-    xo = IMC @ (estimator.Ad @ sel("xo") + np.outer(estimator.Bd[:, 0], u_prev[0])) + (
-        estimator.gain @ y_est
-    )
+    early, late = estimator.voltage_columns
+    if n_uh:  # u_{k−m_e−1} and u_{k−m_e−2} from [u_{k−1}, u_{k−2}, …]
+        past = np.vstack([u_prev, sel("uh")])
+        m_e = estimator.delay_samples
+        x_bar = (
+            estimator.Ad @ sel("xo") + np.outer(late, past[m_e]) + np.outer(early, past[m_e + 1])
+        )
+        uh_new = past[:-1]
+    else:
+        x_bar = estimator.Ad @ sel("xo") + np.outer(late, u_prev[0])
+        uh_new = np.zeros((0, n))
+    xo = IMC @ x_bar + estimator.gain @ y_est
     tau_hat = xo[ob.O_TORQUE]
     Ab = np.asarray(bike.Ad)[:nb, :nb]
     bb = np.asarray(bike.Bd)[:nb, 0]
@@ -192,9 +222,17 @@ def closed_loop(
     xi = controller.A @ xi_prev + controller.B @ v
     u = controller.C @ xi_prev + controller.D @ v
     xp_next = Phi @ xp_now + np.outer(g_u, u[0])
-    M = np.vstack([xp_next, buf_new, xo, xb, xi, u])
     b = np.zeros(n)
     b[off["xp"]] = g_r  # τ_r held over the period after tick k, like u_k
+    if slots == 0:
+        buf_new = np.zeros((0, n))
+    elif frac == 0.0:
+        buf_new = np.vstack([buf[2:], y_now])
+    else:  # x(t_{k+1} − f dt): (1 − f) dt of u_k and τ_r,k from x(t_k)
+        Phi_f, G_f = zoh(A, np.column_stack([b_u, b_r]), (1.0 - frac) * dt)
+        buf_new = np.vstack([buf[3:], Phi_f @ xp_now + np.outer(G_f[:, 0], u[0])])
+        b[off["buf"].stop - 3 : off["buf"].stop] = G_f[:, 1]
+    M = np.vstack([xp_next, buf_new, uh_new, xo, xb, xi, u])
     theta_row = np.zeros(n)
     theta_row[off["xp"].start + 2] = 1.0
     delta_row = np.zeros(n)

@@ -181,6 +181,17 @@ class TransparencyController:
     deadband_rad : float
         Commanded one-sample moves smaller than this are dropped (half an encoder count: the
         encoder cannot see them) [rad].
+    delay_s : float
+        ``d``: the command→measurement delay designed in (the identified ``delay_s``); the
+        DOB runs on the measurement's clock and a state predictor brings its estimate to the
+        tick (a Smith predictor on the state) [s].
+    voltage_early, voltage_late : ndarray, shape (n,)
+        The DOB's time update with the measurement ``d = m dt + f dt`` late: the column of
+        ``u_{k−m−2}`` and of ``u_{k−m−1}`` (``0`` and ``b_d`` without delay).
+    predict_state : ndarray, shape (n, n)
+        ``Φ(d)``: from the measurement's time ``t_k − d`` to the tick ``t_k``.
+    predict_voltages : ndarray, shape (n, m + 1)
+        The columns of ``u_{k−1}, …, u_{k−m−1}`` over ``[t_k − d, t_k)``.
     """
 
     gains: TransparencyGains
@@ -194,7 +205,17 @@ class TransparencyController:
     decay: float
     theta_row_ahead: np.ndarray
     theta_per_volt_ahead: float
+    voltage_early: np.ndarray
+    voltage_late: np.ndarray
+    predict_state: np.ndarray
+    predict_voltages: np.ndarray
     deadband_rad: float = 0.0
+    delay_s: float = 0.0
+
+    @property
+    def delay_samples(self) -> int:
+        """``m``: whole samples of the designed delay."""
+        return int(self.predict_voltages.shape[1]) - 1
 
     @property
     def theta_per_volt(self) -> float:
@@ -238,11 +259,18 @@ def _butterworth(n: int) -> np.ndarray:
     return np.array(poles)
 
 
+MAX_DELAY_S = 0.1
+
+
 def design_transparency(
-    plant: HandlebarParams, dt: float, gains: TransparencyGains, deadband_rad: float = 0.0
+    plant: HandlebarParams,
+    dt: float,
+    gains: TransparencyGains,
+    deadband_rad: float = 0.0,
+    delay_s: float = 0.0,
 ) -> TransparencyController:
-    """Design the DOB and the inversion for ``plant`` at ``dt``. Raises ValueError on an
-    impossible specification.
+    """Design the DOB and the inversion for ``plant`` at ``dt``, the measurement ``delay_s``
+    late. Raises ValueError on an impossible specification.
 
     Notes
     -----
@@ -250,9 +278,22 @@ def design_transparency(
     angle and current are taken as measured (their error poles at 0) and the unmeasured states
     ``u = [θ̇_h, d (, ḋ)]`` are corrected from the angle innovation, ``e_u⁺ = (A_uu − m A_θu)
     e_u``: a single-output placement of a Butterworth pattern of radius ``2π f_d``.
+
+    With a delay ``d = m dt + f dt`` the DOB estimates the state at ``t_k − d`` (driven by the
+    voltage as late as the data, exact fractional ZOH as in :func:`core.observer.with_delay`;
+    same gain and error poles), and the inversion starts from its exact prediction to ``t_k``
+    with the voltages applied since: ``z(t_k) = Φ(d) ẑ + Φ(m dt) Γ(f dt) u_{k−m−1} +
+    Σ_{j=1..m} Φ((j−1) dt) Γ(dt) u_{k−j}``. The disturbance is extrapolated over ``d`` by the
+    DOB's own model (held, or ramping with order 2).
     """
     if not (math.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+    if (
+        isinstance(delay_s, bool)
+        or not isinstance(delay_s, int | float)
+        or not (math.isfinite(delay_s) and 0.0 <= delay_s <= MAX_DELAY_S)
+    ):
+        raise ValueError(f"delay_s must be a number in [0, {MAX_DELAY_S}] s, got {delay_s!r}")
     A, b_u, C = dob_model(plant, gains.dob_order)
     Ad, Bd = zoh(A, b_u, dt)  # exact for u and d held (order 1) or d ramping (order 2)
     n = A.shape[0]
@@ -283,7 +324,8 @@ def design_transparency(
         reach = reach + power @ bd
         power = Ad @ power
     theta_row_ahead = np.array(power[Z_THETA])
-    for arr in (Ad, bd, C, M, theta_row_ahead):
+    early, late, predict_state, predict_voltages = _delay_columns(A, b_u, Ad, bd, dt, delay_s)
+    for arr in (Ad, bd, C, M, theta_row_ahead, early, late, predict_state, predict_voltages):
         arr.flags.writeable = False
     return TransparencyController(
         gains=gains,
@@ -298,14 +340,48 @@ def design_transparency(
         theta_row_ahead=theta_row_ahead,
         theta_per_volt_ahead=float(reach[Z_THETA]),
         deadband_rad=float(deadband_rad),
+        delay_s=float(delay_s),
+        voltage_early=early,
+        voltage_late=late,
+        predict_state=predict_state,
+        predict_voltages=predict_voltages,
     )
+
+
+def _delay_columns(
+    A: np.ndarray, b_u: np.ndarray, Ad: np.ndarray, bd: np.ndarray, dt: float, delay_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The DOB's delayed time update and the predictor to the tick (see design_transparency)."""
+    n = Ad.shape[0]
+    whole = math.floor(delay_s / dt + 1e-12)
+    frac = max(delay_s / dt - whole, 0.0)
+    if frac < 1e-9:
+        frac = 0.0
+        early, late = np.zeros(n), bd.copy()
+        part_state, part_input = np.eye(n), np.zeros(n)  # Φ(0), Γ(0)
+    else:
+        part_state, part_gamma = zoh(A, b_u, frac * dt)  # Φ(f dt), Γ(f dt)
+        rest_state, rest_gamma = zoh(A, b_u, (1.0 - frac) * dt)
+        part_input = part_gamma[:, 0]
+        early, late = rest_state @ part_input, rest_gamma[:, 0]
+    columns = np.zeros((n, whole + 1))
+    power = np.eye(n)  # Φ((j−1) dt) for u_{k−j}
+    for j in range(1, whole + 1):
+        columns[:, j - 1] = power @ bd
+        power = Ad @ power
+    columns[:, whole] = power @ part_input  # Φ(m dt) Γ(f dt) for u_{k−m−1}
+    predict_state = power @ part_state  # Φ(m dt) Φ(f dt) = Φ(d)
+    return early, late, predict_state, columns
 
 
 @dataclass(frozen=True, eq=False)
 class TransparencyState:
-    """Controller memory: the DOB estimate ``ẑ = [θ̂_h, î, θ̂̇_h, d̂ (, ḋ̂)]`` after a sample."""
+    """Controller memory: the DOB estimate ``ẑ = [θ̂_h, î, θ̂̇_h, d̂ (, ḋ̂)]`` after a sample
+    (of the state at the measurement's time ``t_k − d``) and the voltages applied before the
+    last one, newest first ``(u_{k−2}, …, u_{k−m−2})`` (the delay line; ``m + 1`` of them)."""
 
     z_hat: np.ndarray
+    voltages_v: tuple[float, ...] = (0.0,)
 
 
 @dataclass(frozen=True)
@@ -320,10 +396,10 @@ class TransparencyOutputs:
 def transparency_initial_state(
     c: TransparencyController, angle_rad: float, current_a: float
 ) -> TransparencyState:
-    """At rest on the current measurement, no disturbance known."""
+    """At rest on the current measurement, no disturbance known, no voltage applied before."""
     z = np.zeros(c.Ad.shape[0])
     z[Z_THETA], z[Z_CURRENT] = angle_rad, current_a
-    return TransparencyState(z)
+    return TransparencyState(z, (0.0,) * (c.delay_samples + 1))
 
 
 def transparency_step(
@@ -358,29 +434,33 @@ def transparency_step(
     (``velocity_feedback``) ``(1 − κ) a_ω (θ̂̇_k − δ̇_k)`` is added to the bracket, ``a_ω`` the
     velocity entry of ``a_N`` and ``δ̇_k = (δ_{k+1|k} − δ_k)/dt`` the reference's rate.
     """
-    z_bar = c.Ad @ s.z_hat + c.bd * voltage_prev_v
+    m = c.delay_samples
+    history = (float(voltage_prev_v), *s.voltages_v)  # u_{k−1}, u_{k−2}, …, u_{k−m−2}
+    z_bar = c.Ad @ s.z_hat + c.voltage_early * history[m + 1] + c.voltage_late * history[m]
     z_hat = z_bar + c.gain @ (np.array([angle_rad, current_a]) - c.C @ z_bar)
+    # the measurement's time t_k − d → the tick t_k, with the voltages applied since (exact)
+    z_now = c.predict_state @ z_hat + c.predict_voltages @ np.array(history[: m + 1])
     N = c.horizon_samples
     ahead = reference_rad + N * (reference_next_rad - reference_rad)
-    target = ahead - c.decay**N * (reference_rad - z_hat[Z_THETA])
+    target = ahead - c.decay**N * (reference_rad - z_now[Z_THETA])
     # Below the encoder's resolution the error is not observable: acting on it would only
     # integrate noise into the motor current while static friction holds the bar (and the
     # torque estimate would read that current as a rider torque, steering the bike).
-    step = target - z_hat[Z_THETA]
-    target = z_hat[Z_THETA] + math.copysign(max(abs(step) - c.deadband_rad, 0.0), step)
+    step = target - z_now[Z_THETA]
+    target = z_now[Z_THETA] + math.copysign(max(abs(step) - c.deadband_rad, 0.0), step)
     kept = _velocity_error_weight(c)
     reference_rate = (reference_next_rad - reference_rad) / c.dt
     unsaturated = (
-        target - float(c.theta_row_ahead @ z_hat) + kept * (z_hat[Z_OMEGA] - reference_rate)
+        target - float(c.theta_row_ahead @ z_now) + kept * (z_now[Z_OMEGA] - reference_rate)
     ) / c.theta_per_volt_ahead
     alpha = c.gains.command_smoothing
     unsaturated = alpha * voltage_prev_v + (1.0 - alpha) * unsaturated
     limit = c.gains.output_limit_v
     voltage = min(max(unsaturated, -limit), limit)
-    return TransparencyState(z_hat), TransparencyOutputs(
+    return TransparencyState(z_hat, history[: m + 1]), TransparencyOutputs(
         voltage_v=float(voltage),
-        disturbance_nm=float(z_hat[Z_DIST]),
-        velocity_rad_s=float(z_hat[Z_OMEGA]),
+        disturbance_nm=float(z_now[Z_DIST]),
+        velocity_rad_s=float(z_now[Z_OMEGA]),
     )
 
 
@@ -394,30 +474,42 @@ def linear_realization(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(A_c, B_c, C_c, D_c)`` of the unsaturated controller (see :mod:`core.haptic_analysis`).
 
-    ``ξ_k = A_c ξ_{k−1} + B_c v_k``, ``u_k = C_c ξ_{k−1} + D_c v_k``, ``ξ = ẑ`` (the DOB state),
-    ``v = [θ_h, i, u_{k−1}, δ_k, δ_{k+1|k}]``. Derived from the formulas of
-    :func:`transparency_step`, not from running it (tests compare the two).
+    ``ξ_k = A_c ξ_{k−1} + B_c v_k``, ``u_k = C_c ξ_{k−1} + D_c v_k``, ``ξ = [ẑ, u_{k−1}, …,
+    u_{k−m−1}]`` (the DOB state and the delay line), ``v = [θ_h, i, u_{k−1}, δ_k, δ_{k+1|k}]``.
+    Derived from the formulas of :func:`transparency_step`, not from running it (tests compare
+    the two).
     """
-    n = c.Ad.shape[0]
-    IMC = np.eye(n) - c.gain @ c.C
-    A_c = IMC @ c.Ad
-    B_c = np.zeros((n, 5))
-    B_c[:, 0:2] = c.gain
-    B_c[:, 2] = IMC @ c.bd
+    n, m = c.Ad.shape[0], c.delay_samples
+    nx = n + m + 1
+    width = nx + 5  # every quantity of the tick as a row over [ξ_{k−1}, v_k]
+    history = np.zeros((m + 2, width))  # u_{k−1}, u_{k−2}, …, u_{k−m−2}
+    history[0, nx + 2] = 1.0
+    for j in range(1, m + 2):
+        history[j, n + j - 1] = 1.0
+    z_prev = np.zeros((n, width))
+    z_prev[:, :n] = np.eye(n)
+    y = np.zeros((2, width))
+    y[0, nx], y[1, nx + 1] = 1.0, 1.0
+    z_bar = (
+        c.Ad @ z_prev
+        + np.outer(c.voltage_early, history[m + 1])
+        + np.outer(c.voltage_late, history[m])
+    )
+    z_hat = (np.eye(n) - c.gain @ c.C) @ z_bar + c.gain @ y
+    z_now = c.predict_state @ z_hat + c.predict_voltages @ history[: m + 1]
     N, b_N, lam_N = c.horizon_samples, c.theta_per_volt_ahead, c.decay**c.horizon_samples
     g = -np.array(c.theta_row_ahead, dtype=float)
     g[Z_THETA] += lam_N
     kept = _velocity_error_weight(c)
     g[Z_OMEGA] += kept
     g /= b_N
-    C_c = (g @ A_c).reshape(1, n)
-    D_c = (g @ B_c).reshape(1, 5)
-    D_c[0, 3] += (1.0 - N - lam_N) / b_N
-    D_c[0, 4] += N / b_N
-    D_c[0, 3] += kept / (c.dt * b_N)  # − kept · δ̇_k, δ̇_k = (δ_{k+1|k} − δ_k)/dt
-    D_c[0, 4] -= kept / (c.dt * b_N)
+    u = (g @ z_now).reshape(1, width)
+    u[0, nx + 3] += (1.0 - N - lam_N) / b_N
+    u[0, nx + 4] += N / b_N
+    u[0, nx + 3] += kept / (c.dt * b_N)  # − kept · δ̇_k, δ̇_k = (δ_{k+1|k} − δ_k)/dt
+    u[0, nx + 4] -= kept / (c.dt * b_N)
     alpha = c.gains.command_smoothing  # u_k = α u_{k−1} + (1 − α) u_inv
-    C_c = (1.0 - alpha) * C_c
-    D_c = (1.0 - alpha) * D_c
-    D_c[0, 2] += alpha
-    return A_c, B_c, C_c, D_c
+    u = (1.0 - alpha) * u
+    u[0, nx + 2] += alpha
+    xi = np.vstack([z_hat, history[: m + 1]])
+    return xi[:, :nx], xi[:, nx:], u[:, :nx], u[:, nx:]

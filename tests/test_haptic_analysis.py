@@ -19,7 +19,7 @@ from core import observer as ob
 from core import transparency as tr
 from core.haptic_sim import LoopBlocks, simulate_loop
 from core.rider import RiderProfile
-from core.rig_sim import RigSimParams
+from core.rig_sim import RigImperfections, RigSimParams
 
 DT = 0.01
 PLANT = ob.HandlebarParams.from_identified(
@@ -103,6 +103,47 @@ def test_linear_loop_equals_tick_by_tick_simulation(kind, delay):
     assert scale > 1e-3 and m > 50
     np.testing.assert_allclose(trace.steer_angle_rad[:m], theta[:m], atol=1e-9 * scale)
     np.testing.assert_allclose(trace.steer_ref_rad[:m], delta[:m], atol=1e-9 * scale)
+
+
+@pytest.mark.parametrize(
+    ("kind", "designed_s", "late_s"),
+    [
+        ("transparent", 0.004, 0.004),
+        ("transparent", 0.01, 0.01),
+        ("transparent", 0.013, 0.013),
+        ("transparent", 0.01, 0.004),
+        ("paper", 0.006, 0.006),
+    ],
+)
+def test_a_late_measurement_and_a_delay_aware_design_agree_with_the_simulator(
+    kind, designed_s, late_s
+):
+    """The rig simulator's own sub-sample measurement latency (``measurement_latency_s``)
+    against the matrix model's fractional delay line; the estimator and the transparency
+    controller designed for ``designed_s`` (their delay lines are part of the loop)."""
+    blocks = _blocks(LINEAR, kind)
+    c = blocks.bank.transparency
+    blocks = replace(
+        blocks,
+        estimator=ob.with_delay(blocks.estimator, designed_s),
+        bank=replace(
+            blocks.bank,
+            transparency=tr.design_transparency(LINEAR, DT, c.gains, delay_s=designed_s),
+        ),
+    )
+    n = 150
+    rider = RiderProfile("step", torque_nm=10.0, start_s=0.05)
+    rig = replace(_linear_rig(LINEAR), imperfections=RigImperfections(measurement_latency_s=late_s))
+    trace = simulate_loop(rig, blocks, rider, n, DT)
+    loop = _loop(LINEAR, blocks, delay_samples=late_s / DT)
+    torque = np.array([10.0 if k >= 5 else 0.0 for k in range(n + 1)])
+    theta, delta = _linear_trajectory(loop, torque, np.zeros(loop.M.shape[0]))
+    m = int(np.argmax(np.abs(trace.steer_ref_rad) > 1.0)) or n - 1
+    scale = np.max(np.abs(trace.true_angle_rad[:m]))
+    assert scale > 1e-3 and m > 50
+    # the loop's θ row is the plant's angle at the tick; the trace's encoder angle is late
+    np.testing.assert_allclose(trace.true_angle_rad[:m], theta[:m], atol=1e-8 * scale)
+    np.testing.assert_allclose(trace.steer_ref_rad[:m], delta[:m], atol=1e-8 * scale)
 
 
 def test_hands_as_spring_damper_inertia_agree_with_the_simulator():

@@ -57,6 +57,65 @@ def test_tracking_error_decays_by_lambda_per_sample_once_the_dob_has_converged(o
     np.testing.assert_allclose(e[1:] / e[:-1], np.exp(-DT / 0.02), rtol=1e-6)
 
 
+def _run_late(c, reference, torque, n, late_substeps, substeps=10, preview=True):
+    """transparency_step on the linear plant whose angle and current are measured
+    ``late_substeps · dt/substeps`` late (exact ZOH on the sub-step grid; voltage and rider
+    torque held one period): an independent simulation of the delay the design assumes."""
+    h = DT / substeps
+    model = hb.discretize(LINEAR, h)
+    x = np.zeros(3)
+    past = [x] * (late_substeps + 1)  # plant states on the sub-step grid, newest last
+    s = tr.transparency_initial_state(c, 0.0, 0.0)
+    u = 0.0
+    theta = []
+    for k in range(n):
+        for _ in range(substeps):
+            x = hb.step(model, x, tau_h=torque(k), u=u, tau_sp=0.0)
+            past = [*past[1:], x]
+        seen = past[0]  # the state late_substeps sub-steps before t_k
+        s, out = tr.transparency_step(
+            c,
+            s,
+            reference(k),
+            reference(k + int(preview)),
+            seen[hb.X_THETA],
+            seen[hb.X_CURRENT],
+            u,
+        )
+        u = out.voltage_v
+        theta.append(x[hb.X_THETA])
+    return np.array(theta)
+
+
+@pytest.mark.parametrize("late_substeps", [0, 4, 10, 13, 25])
+@pytest.mark.parametrize("order", [1, 2])
+def test_a_designed_delay_is_predicted_away_exactly(order, late_substeps):
+    """Measurement d late (whole samples or a fraction), the design told d: once the DOB has
+    the constant rider torque, a foreseen reference step is still landed in one sample and an
+    unforeseen one decays by λ per sample: the state predictor brings the late estimate to the
+    tick exactly (the bar's true angle is checked, not the controller's belief)."""
+    delay_s = late_substeps * DT / 10
+    c = tr.design_transparency(
+        LINEAR, DT, tr.TransparencyGains(0.02, 8.0, order, 1e6), delay_s=delay_s
+    )
+    ref = lambda k: 0.0 if k < 200 else 0.01  # noqa: E731
+    theta = _run_late(c, ref, lambda k: 7.0, 260, late_substeps)
+    np.testing.assert_allclose(theta[200:], 0.01, rtol=1e-8)
+    theta = _run_late(c, ref, lambda k: 7.0, 260, late_substeps, preview=False)
+    assert abs(theta[199]) < 1e-9
+    e = 0.01 - theta[200:230]
+    np.testing.assert_allclose(e[1:] / e[:-1], np.exp(-DT / 0.02), rtol=1e-6)
+
+
+def test_an_undesigned_delay_breaks_the_one_sample_landing():
+    """The oracle above can fail: the same late measurement with the delay not designed in
+    misses the foreseen reference."""
+    c = tr.design_transparency(LINEAR, DT, tr.TransparencyGains(0.02, 8.0, 2, 1e6))
+    ref = lambda k: 0.0 if k < 200 else 0.01  # noqa: E731
+    theta = _run_late(c, ref, lambda k: 7.0, 260, 10)
+    assert np.max(np.abs(theta[200:] - 0.01)) > 1e-4
+
+
 def test_ramp_torque_needs_the_second_order_dob():
     """A ramping rider torque: the order-2 DOB tracks it without lag (the bar holds the
     reference); order 1 lags by a constant and leaves a standing error. The torque is a
@@ -98,22 +157,36 @@ def test_horizon_n_voltage_lands_the_bar_n_samples_ahead(horizon):
 
 
 @pytest.mark.parametrize(
-    ("horizon", "velocity_feedback", "smoothing"),
-    [(1, 1.0, 0.0), (2, 1.0, 0.0), (3, 1.0, 0.0), (1, 0.3, 0.0), (2, 1.7, 0.4), (1, 1.2, 0.6)],
+    ("horizon", "velocity_feedback", "smoothing", "delay_s"),
+    [
+        (1, 1.0, 0.0, 0.0),
+        (2, 1.0, 0.0, 0.0),
+        (3, 1.0, 0.0, 0.0),
+        (1, 0.3, 0.0, 0.0),
+        (2, 1.7, 0.4, 0.0),
+        (1, 1.2, 0.6, 0.0),
+        (1, 1.0, 0.0, 0.004),
+        (1, 1.0, 0.0, 0.01),
+        (2, 1.0, 0.0, 0.017),
+        (1, 1.2, 0.3, 0.025),
+    ],
 )
-def test_linear_realization_equals_the_step_function(horizon, velocity_feedback, smoothing):
+def test_linear_realization_equals_the_step_function(
+    horizon, velocity_feedback, smoothing, delay_s
+):
     rng = np.random.default_rng(1)
     gains = tr.TransparencyGains(0.005, 8.0, 2, 1e9, horizon, velocity_feedback, smoothing)
-    c = tr.design_transparency(PLANT, DT, gains)
+    c = tr.design_transparency(PLANT, DT, gains, delay_s=delay_s)
+    assert c.delay_samples == int(delay_s / DT + 1e-9)
     A, B, C, D = tr.linear_realization(c)
     s = tr.transparency_initial_state(c, 0.0, 0.0)
-    xi = s.z_hat.copy()
+    xi = np.concatenate([s.z_hat, s.voltages_v])
     for _ in range(50):
         v = rng.normal(scale=[0.01, 1.0, 1.0, 0.01, 0.01])  # unsaturated: limit 1e9 V
         s, out = tr.transparency_step(c, s, v[3], v[4], v[0], v[1], v[2])
         u_lin = float((C @ xi + D @ v)[0])
         xi = A @ xi + B @ v
-        np.testing.assert_allclose(xi, s.z_hat, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(xi, np.concatenate([s.z_hat, s.voltages_v]), atol=1e-12)
         assert out.voltage_v == pytest.approx(u_lin, rel=1e-9, abs=1e-9)
 
 
