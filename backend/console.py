@@ -633,6 +633,9 @@ class Console:
                 )
             current = self.runtime.design
             design = self._design(params, self.gains, self.observer_config, current.bike.speed_m_s)
+            # the new plant and delay redesign the estimators and the transparency controller:
+            # the whole loop they make must hold, as for any other change
+            self.check_loop(replace(design, bike=current.bike), status=409)
             mark = self.param_store.mark()
             # saved first, then swapped: a failed save changes nothing, a failed swap is undone
             try:

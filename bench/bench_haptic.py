@@ -144,6 +144,56 @@ def rate_rows(settings: Settings) -> list[str]:
     return lines
 
 
+# (designed-in delay [ms], the rig's real delay [ms]): the blocks told the identified delay
+# (PARAMS.json delay_s, as the console designs them) against a rig that late or not quite
+DELAYS_MS = ((0, 0), (0, 10), (5, 5), (10, 10), (10, 8), (10, 12), (15, 15), (20, 20))
+
+
+def delay_rows(settings: Settings) -> list[str]:
+    """The shipped tuning on a late rig, the delay designed in or not: pole grid (648 points,
+    the rig's delay), the nonlinear step at 20 and 8 m/s (the simulator's own sub-sample
+    latency), bandwidth of the linear loop."""
+    lines = []
+    f_hz = np.linspace(0.05, 6.0, 300)
+    dt = 1.0 / settings.loop.rate_hz
+    for kind in KINDS_DELAY:
+        for designed_ms, real_ms in DELAYS_MS:
+            designed, real = 1e-3 * designed_ms, 1e-3 * real_ms
+            extra = (real - designed) / dt
+            grid = hs.robustness_grid(
+                settings, kind, SPEEDS, delays=(extra,), designed_delay_s=designed
+            )
+            bad = sum(not p.stability.stable for p in grid)
+            worst = max(p.stability.rig_radius for p in grid)
+            steps = []
+            for speed in SPEEDS:
+                r = hs.step_case(
+                    settings,
+                    kind,
+                    speed,
+                    rig=hs.perturbed_rig(latency_s=real),
+                    designed_delay_s=designed,
+                )
+                tail = r.trace.time_s > r.trace.time_s[-1] - 1.0
+                spread = float(np.ptp((r.trace.steer_ref_rad - r.trace.steer_angle_rad)[tail]))
+                ok = r.stable and spread < 0.010
+                steps.append(f"{verdict(ok)}: {pct(r.rms_share)}, {mrad(r.peak_rad)}")
+            bws = []
+            for speed in SPEEDS:
+                loop, _ = hs.linear_loop(
+                    settings, kind, speed, delay_samples=extra, designed_delay_s=designed
+                )
+                bws.append(hs.bandwidth_hz(f_hz, ha.frequency_response(loop, f_hz)))
+            lines.append(
+                f"| {kind} | {designed_ms:g} | {real_ms:g} | {bad} ({worst:.4f}) | {steps[0]} | "
+                f"{steps[1]} | {bws[0]:.2f} / {bws[1]:.2f} |"
+            )
+    return lines
+
+
+KINDS_DELAY = ("transparent", "paper")
+
+
 def main() -> int:
     if "--trade-off-rows" in sys.argv[1:]:  # only the rows of TRADE_OFF[from:], printed
         start = int(sys.argv[sys.argv.index("--trade-off-rows") + 1])
@@ -316,6 +366,24 @@ def main() -> int:
         "step, +1 sample | bandwidth 20 / 8 m/s [Hz] |",
         "|---|---|---|---|---|---|---|---|",
         *rate_rows(settings),
+    ]
+    lines += [
+        "",
+        "## Delay designed in: a rig whose measurement is late, and told so",
+        "",
+        "The identified command→measurement delay (PARAMS.json `delay_s`) is designed into the "
+        "torque estimators and the transparency controller alike (its DOB runs on the "
+        "measurement's clock, an exact state predictor brings it to the tick). Shipped tuning; "
+        "rows: the delay the blocks are designed for and the rig's real one (the simulator's "
+        "sub-sample latency; the pole grid's fractional delay line). Pole grid over the 648 "
+        "points at the real delay: unstable (worst radius). Steps: nonlinear rig, τ̂ feeds "
+        "the bike, bounded or not, RMS, peak [mrad]. Bandwidth of the linear loop (θ_h as "
+        "the encoder reads it at the tick, so a late rig loses phase by construction).",
+        "",
+        "| controller | designed [ms] | real [ms] | unstable of 648 | step 20 m/s | "
+        "step 8 m/s | bandwidth 20 / 8 m/s [Hz] |",
+        "|---|---|---|---|---|---|---|",
+        *delay_rows(settings),
     ]
     lines += [
         "",

@@ -85,14 +85,20 @@ def design_bank(
     pid_gains: pid_mod.PidGains,
     transparency_gains: tr.TransparencyGains,
     encoder_quantum_rad: float = 0.0,
+    delay_s: float = 0.0,
 ) -> ControllerBank:
     """Design both for ``plant`` at ``dt``; ValueError on an impossible specification.
-    The transparency controller ignores moves below half an encoder count."""
+    The transparency controller ignores moves below half an encoder count and is designed
+    for the measurement ``delay_s`` late (the identified command→measurement delay)."""
     return ControllerBank(
         kind=kind,
         pid=pid_gains,
         transparency=tr.design_transparency(
-            plant, dt, transparency_gains, deadband_rad=0.5 * encoder_quantum_rad
+            plant,
+            dt,
+            transparency_gains,
+            deadband_rad=0.5 * encoder_quantum_rad,
+            delay_s=delay_s,
         ),
     )
 

@@ -86,7 +86,12 @@ class ControlDesign:
         bank = self.controllers
         if bank is None:
             bank = ctl.design_bank(
-                "paper", self.plant, self.dt, self.pid, tr.default_transparency_gains()
+                "paper",
+                self.plant,
+                self.dt,
+                self.pid,
+                tr.default_transparency_gains(),
+                delay_s=self.delay_s,
             )
         elif bank.pid != self.pid:
             bank = replace(bank, pid=self.pid)
@@ -96,6 +101,11 @@ class ControlDesign:
     def bank(self) -> ctl.ControllerBank:
         assert self.controllers is not None  # filled in __post_init__
         return self.controllers
+
+    @property
+    def delay_s(self) -> float:
+        """The command→measurement delay every block is designed for (the identified one)."""
+        return float(self.estimators.luenberger.delay_s)
 
     @property
     def controller_kind(self) -> str:
@@ -239,6 +249,7 @@ def build_design(
             gains,
             transparency_gains or tr.default_transparency_gains(),
             encoder_quantum_rad=2.0 * math.pi / sensors.encoder_counts_per_rev,
+            delay_s=delay_s,
         ),
     )
 
@@ -362,9 +373,10 @@ def loop_stability(
     design: ControlDesign, hands: tuple[ha.Hands, ...] = HANDS_GRID
 ) -> ha.LoopStability:
     """The whole loop as the design would run it — active controller with its feed-forward,
-    active torque estimator, bike at its speed — on the nominal plant with no extra delay,
-    for every hand impedance of ``hands``: the least stable verdict (core.haptic_analysis).
-    What a gain, observer or controller change must keep stable."""
+    active torque estimator, bike at its speed — on the nominal plant with the delay it was
+    designed for (the identified one; no extra), for every hand impedance of ``hands``: the
+    least stable verdict (core.haptic_analysis). What a gain, observer or controller change
+    must keep stable."""
     est = design.estimators[design.observer_kind]
     controller = ctl.realization(design.bank, design.dt)
     worst: ha.LoopStability | None = None
@@ -376,6 +388,7 @@ def loop_stability(
             controller=controller,
             dt=design.dt,
             hands=h,
+            delay_samples=design.delay_s / design.dt,
         )
         verdict = ha.loop_stability(loop, ha.ideal_poles(design.bike, h))
         if worst is None or (worst.stable, -worst.rig_radius) > (
@@ -397,6 +410,6 @@ def design_bank_like(
         kind=kind,
         pid=design.pid,
         transparency=tr.design_transparency(
-            design.plant, design.dt, gains, deadband_rad=old.deadband_rad
+            design.plant, design.dt, gains, deadband_rad=old.deadband_rad, delay_s=old.delay_s
         ),
     )

@@ -44,15 +44,18 @@ GAIN_BOUND_DB = 1.0
 PHASE_BOUND_DEG = 10.0
 
 
-def loop_blocks(settings: Settings, kind: str, speed_m_s: float) -> LoopBlocks:
-    """The console's blocks for ``kind`` at ``speed_m_s``, designed for the nominal plant."""
+def loop_blocks(
+    settings: Settings, kind: str, speed_m_s: float, designed_delay_s: float = 0.0
+) -> LoopBlocks:
+    """The console's blocks for ``kind`` at ``speed_m_s``, designed for the nominal plant
+    measured ``designed_delay_s`` late (as the console designs them for an identified delay)."""
     sim = default_sim_params()
     plant = sim.plant
     dt = 1.0 / settings.loop.rate_hz
     bank_kind, tr_gains = controller_from_settings(settings)
     del bank_kind
     estimators = estimators_from_settings(
-        settings, plant=plant, dt=dt, sensors=load_handlebar_toml()
+        settings, plant=plant, dt=dt, sensors=load_handlebar_toml(), delay_s=designed_delay_s
     )
     est = estimators.luenberger if settings.observer.kind == "luenberger" else estimators.kalman
     bank = ctl.design_bank(
@@ -62,6 +65,7 @@ def loop_blocks(settings: Settings, kind: str, speed_m_s: float) -> LoopBlocks:
         pid.PidGains(**settings.pid.model_dump()),
         tr_gains,
         encoder_quantum_rad=sim.encoder_quantum_rad,
+        delay_s=designed_delay_s,
     )
     return LoopBlocks(
         estimator=est,
@@ -82,9 +86,11 @@ def perturbed_rig(
     factor_beta: float = 1.0,
     factor_beta_s: float = 1.0,
     hands: ha.Hands | None = None,
+    latency_s: float = 0.0,
 ) -> RigSimParams:
-    """The simulated rig with J_eq, β'_eq, β_s scaled (the blocks keep the nominal ones) and
-    the hands' inertia added to J_eq (their spring and damper act through the rider)."""
+    """The simulated rig with J_eq, β'_eq, β_s scaled (the blocks keep the nominal ones), the
+    hands' inertia added to J_eq (their spring and damper act through the rider), and its
+    angle and current measured ``latency_s`` late."""
     sim = default_sim_params()
     p = sim.plant
     hands = hands or ha.Hands()
@@ -98,7 +104,8 @@ def perturbed_rig(
     internal = sim.internal_dt_s
     if hands.stiffness_nm_per_rad > 0.0:  # the grip is explicit per internal step: resolve it
         internal = min(internal, 0.2 * math.sqrt(plant.J_eq / hands.stiffness_nm_per_rad))
-    return replace(sim, plant=plant, internal_dt_s=internal)
+    imperfections = replace(sim.imperfections, measurement_latency_s=latency_s)
+    return replace(sim, plant=plant, internal_dt_s=internal, imperfections=imperfections)
 
 
 def step_rider(step_nm: float, hands: ha.Hands | None) -> tuple[RiderProfile, float]:
@@ -149,12 +156,15 @@ def step_case(
     delay_samples: int = 0,
     bike_from_true_torque: bool = False,
     step_nm: float = STEP_NM,
+    designed_delay_s: float = 0.0,
 ) -> StepResult:
-    """10 N m rider step after ``LEAD_S`` at rest; metrics over ``WINDOW_S`` after it."""
+    """10 N m rider step after ``LEAD_S`` at rest; metrics over ``WINDOW_S`` after it.
+    ``designed_delay_s``: the rig measures that late and the blocks are designed for it;
+    ``delay_samples``: extra samples they are not."""
     dt = 1.0 / settings.loop.rate_hz
-    blocks = loop_blocks(settings, kind, speed_m_s)
+    blocks = loop_blocks(settings, kind, speed_m_s, designed_delay_s)
     rider, extra_damping = step_rider(step_nm, hands)
-    rig = rig or perturbed_rig(hands=hands)
+    rig = rig or perturbed_rig(hands=hands, latency_s=designed_delay_s)
     if extra_damping:
         rig = replace(rig, plant=replace(rig.plant, beta_eq=rig.plant.beta_eq + extra_damping))
     n = round((LEAD_S + WINDOW_S) / dt) + 1
@@ -222,11 +232,13 @@ def linear_loop(
     *,
     plant: HandlebarParams | None = None,
     hands: ha.Hands | None = None,
-    delay_samples: int = 0,
+    delay_samples: float = 0,
     blocks: LoopBlocks | None = None,
+    designed_delay_s: float = 0.0,
 ) -> tuple[ha.ClosedLoop, np.ndarray]:
-    """The whole loop as one linear system and the held bike's own poles (its reference)."""
-    blocks = blocks or loop_blocks(settings, kind, speed_m_s)
+    """The whole loop as one linear system and the held bike's own poles (its reference).
+    The rig measures ``designed_delay_s`` (known to the blocks) plus ``delay_samples`` late."""
+    blocks = blocks or loop_blocks(settings, kind, speed_m_s, designed_delay_s)
     dt = 1.0 / settings.loop.rate_hz
     loop = ha.closed_loop(
         plant=plant or default_sim_params().plant,
@@ -235,13 +247,19 @@ def linear_loop(
         controller=ctl.realization(blocks.bank, dt),
         dt=dt,
         hands=hands,
-        delay_samples=delay_samples,
+        delay_samples=delay_samples + designed_delay_s / dt,
     )
     return loop, ha.ideal_poles(blocks.bike, hands)
 
 
-def bode(settings: Settings, kind: str, speed_m_s: float, f_hz: np.ndarray) -> np.ndarray:
-    loop, _ = linear_loop(settings, kind, speed_m_s)
+def bode(
+    settings: Settings,
+    kind: str,
+    speed_m_s: float,
+    f_hz: np.ndarray,
+    designed_delay_s: float = 0.0,
+) -> np.ndarray:
+    loop, _ = linear_loop(settings, kind, speed_m_s, designed_delay_s=designed_delay_s)
     return ha.frequency_response(loop, f_hz)
 
 
@@ -289,7 +307,7 @@ class GridPoint:
     factor_j: float
     factor_beta: float
     hands: ha.Hands
-    delay_samples: int
+    delay_samples: float  # extra, on top of the designed-in delay (negative: less late)
     stability: ha.LoopStability
 
 
@@ -302,12 +320,14 @@ def robustness_grid(
     damping: tuple[float, ...] = HAND_DAMPING,
     inertia: tuple[float, ...] = HAND_INERTIA,
     factors: tuple[float, ...] = PARAM_FACTORS,
-    delays: tuple[int, ...] = (0, 1),
+    delays: tuple[float, ...] = (0, 1),
+    designed_delay_s: float = 0.0,
 ) -> list[GridPoint]:
     """Poles over J_eq, β'_eq ±30 %, hands (k, c, J_hand) and ``delays`` extra samples of
-    measurement delay (β_s is nonlinear: the nonlinear step cases cover it)."""
+    measurement delay (β_s is nonlinear: the nonlinear step cases cover it), the blocks
+    designed for a rig that measures ``designed_delay_s`` late (the extra samples on top)."""
     nominal = default_sim_params().plant
-    blocks = {speed: loop_blocks(settings, kind, speed) for speed in speeds}
+    blocks = {speed: loop_blocks(settings, kind, speed, designed_delay_s) for speed in speeds}
     out = []
     for speed, fj, fb, k, c, jh, d in itertools.product(
         speeds, factors, factors, stiffness, damping, inertia, delays
@@ -326,6 +346,7 @@ def robustness_grid(
             hands=hands,
             delay_samples=d,
             blocks=blocks[speed],
+            designed_delay_s=designed_delay_s,
         )
         out.append(GridPoint(speed, fj, fb, hands, d, ha.loop_stability(loop, ideal)))
     return out

@@ -80,7 +80,8 @@ export class GainsPanel {
     this.figure.textContent = transparencyText(res.data.transparency);
     this.cpoles.textContent =
       `${res.data.kind}: whole-loop largest |z| ${res.data.loop_radius.toFixed(4)} ` +
-      "(beyond the bike's own modes)";
+      "(beyond the bike's own modes); designed for a measurement " +
+      `${(1e3 * res.data.designed_delay_s).toFixed(1)} ms late`;
     return res;
   }
 

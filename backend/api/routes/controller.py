@@ -48,8 +48,13 @@ class ControllerView(sc.View):
     )
     command_smoothing: float = Field(0.0, description="α: u_k = α u_{k−1} + (1 − α) u_inversion")
     stiffness_v_per_rad: float = Field(description="transparency: feedback on δ − θ_h")
+    designed_delay_s: float = Field(
+        description="the command→measurement delay designed into the controller and the "
+        "torque estimators: the applied parameters' identified delay_s [s]"
+    )
     closed_loop_poles: list[sc.Pole] = Field(
-        description="the whole loop: controller, torque estimator, bike (nominal plant)"
+        description="the whole loop: controller, torque estimator, bike (nominal plant, "
+        "measured designed_delay_s late)"
     )
     loop_radius: float = Field(description="largest |z| beyond the bike's own modes")
     transparency: Transparency
@@ -111,6 +116,7 @@ def controller_dict(console: Console) -> dict[str, Any]:
         ],
         **console.transparency_gains.as_dict(),
         "stiffness_v_per_rad": design.bank.transparency.stiffness_v_per_rad,
+        "designed_delay_s": design.bank.transparency.delay_s,
         "closed_loop_poles": poles_list(list(verdict.poles)),
         "loop_radius": verdict.rig_radius,
         "transparency": transparency_figure(console).model_dump(),
