@@ -445,8 +445,9 @@ def robustness_figure(h: Any) -> Figure:
     for col, kind in enumerate(("transparent", "paper")):
         ax = axes[0, col]
         pts = h.grid[kind]
-        for d, marker in ((0, "o"), (1, "x")):
-            sel = [p for p in pts if p.delay_samples == d]
+        cases = list(dict.fromkeys(p.case for p in pts))  # no delay, unknown, designed in
+        for case, marker in zip(cases, ("o", "x", "+", "^")[: len(cases)], strict=True):
+            sel = [p for p in pts if p.case == case]
             k = [p.hands.stiffness_nm_per_rad + 8 * p.hands.damping_nm_s_per_rad for p in sel]
             r = [p.stability.rig_radius for p in sel]
             bad = sum(not p.stability.stable for p in sel)
@@ -456,7 +457,7 @@ def robustness_figure(h: Any) -> Figure:
                 marker=marker,
                 s=12,
                 alpha=0.6,
-                label=f"extra delay {d}: {bad}/{len(sel)} unstable",
+                label=f"{case}: {bad}/{len(sel)} unstable",
             )
         ax.axhline(1.0, color="tab:red", linewidth=1.0)
         ax.set_title(kind)

@@ -309,6 +309,15 @@ class GridPoint:
     hands: ha.Hands
     delay_samples: float  # extra, on top of the designed-in delay (negative: less late)
     stability: ha.LoopStability
+    designed_delay_s: float = 0.0  # the delay the blocks were designed for (the rig has it)
+
+    @property
+    def case(self) -> str:
+        """The delay case in words (the report's rows and legend)."""
+        if self.designed_delay_s > 0.0:
+            extra = f" + {self.delay_samples:g} unknown" if self.delay_samples else ""
+            return f"{1e3 * self.designed_delay_s:g} ms designed in{extra}"
+        return f"extra delay {self.delay_samples:g}"
 
 
 def robustness_grid(
@@ -348,7 +357,9 @@ def robustness_grid(
             blocks=blocks[speed],
             designed_delay_s=designed_delay_s,
         )
-        out.append(GridPoint(speed, fj, fb, hands, d, ha.loop_stability(loop, ideal)))
+        out.append(
+            GridPoint(speed, fj, fb, hands, d, ha.loop_stability(loop, ideal), designed_delay_s)
+        )
     return out
 
 
@@ -397,17 +408,24 @@ def haptic_study(settings: Settings, speeds: tuple[float, ...] = (20.0, 8.0)) ->
         bandwidth_hz={key: bandwidth_hz(f, h) for key, h in bode_.items()},
         sine_hz=SINE_FREQUENCIES_HZ,
         sines=sines,
-        # the grid's corners (the bench runs the whole grid: bench/results/haptic.md)
+        # the grid's corners (the bench runs the whole grid: bench/results/haptic.md): no
+        # extra delay, one extra sample unknown to the blocks, one sample designed in
         grid={
-            k: robustness_grid(
-                settings,
-                k,
-                speeds,
-                stiffness=(0.0, 500.0),
-                damping=(0.0, 10.0),
-                inertia=(0.0, 0.05),
-                factors=(0.7, 1.3),
-            )
+            k: [
+                point
+                for designed, delays in ((0.0, (0, 1)), (1.0 / settings.loop.rate_hz, (0,)))
+                for point in robustness_grid(
+                    settings,
+                    k,
+                    speeds,
+                    stiffness=(0.0, 500.0),
+                    damping=(0.0, 10.0),
+                    inertia=(0.0, 0.05),
+                    factors=(0.7, 1.3),
+                    delays=delays,
+                    designed_delay_s=designed,
+                )
+            ]
             for k in KINDS
         },
     )

@@ -163,7 +163,9 @@ def captions(d: st.ReportData) -> dict[str, tuple[str, str]]:
             "Largest closed-loop |z| once the held bike's own unstable modes are set aside, "
             "for J_eq and β'_eq × 0.7 or 1.3, hands 0 or 500 N m/rad, 0 or 10 N m s/rad, 0 or "
             "0.05 kg m² (the grid's corners; bench/results/haptic.md has the whole grid), at "
-            "20 and 8 m/s, without (o) and with (x) one extra sample of measurement delay.",
+            "20 and 8 m/s, without (o) and with (x) one extra sample of measurement delay "
+            "that the blocks do not know of, and (+) with that sample designed into the "
+            "estimator and the controller (the identified delay_s; docs/haptic.md).",
         ),
         "fig12_blocked_angle.png": (
             "Fig. 12 — estimated vs measured handlebar angle",
@@ -591,11 +593,11 @@ def _transparency_section(d: st.ReportData) -> list[str]:
     ]
     grid_rows = []
     for kind, pts in h.grid.items():
-        for delay in (0, 1):
-            sel = [p for p in pts if p.delay_samples == delay]
+        for case in dict.fromkeys(p.case for p in pts):
+            sel = [p for p in pts if p.case == case]
             bad = sum(not p.stability.stable for p in sel)
             worst = max(p.stability.rig_radius for p in sel)
-            grid_rows.append([kind, str(delay), f"{bad}/{len(sel)}", f"{worst:.4f}"])
+            grid_rows.append([kind, case, f"{bad}/{len(sel)}", f"{worst:.4f}"])
     return [
         "## Transparency controller (issue 12)",
         "",
@@ -631,7 +633,7 @@ def _transparency_section(d: st.ReportData) -> list[str]:
         "",
         "Robustness grid (poles of the whole loop):",
         "",
-        *_table(["controller", "extra delay", "unstable", "worst radius"], grid_rows, "llrr"),
+        *_table(["controller", "measurement delay", "unstable", "worst radius"], grid_rows, "llrr"),
         "",
     ]
 
