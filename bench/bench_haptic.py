@@ -15,6 +15,8 @@ except the pole grids, which close the whole loop as one linear system
   leaving ±1 dB / ±10°) from the linear loop, a chirp through the linear loop as a check.
 * Robustness: J_eq, β'_eq, β_s ±30 % (step on the nonlinear rig), one extra sample of
   measurement delay, the hands as spring–damper–inertia; poles over the full grid.
+* Delay designed in: the rig measuring 0–20 ms late, the blocks designed for that delay or
+  another (the identified ``delay_s``): pole grid, steps, bandwidth.
 * Rest: hands off for 10 s, peak-to-peak of θ_h after the first second.
 """
 
@@ -369,6 +371,13 @@ def main() -> int:
     ]
     lines += [
         "",
+        "The three rows with κ or α ≠ their defaults are Nelder–Mead minima of the worst |z| "
+        "with one extra sample (the first two with f_d ≥ 1 Hz, the third at the 1 Hz bound). "
+        "No design is stable over the whole grid with the extra sample unknown to it (designed "
+        "in: the next table).",
+    ]
+    lines += [
+        "",
         "## Delay designed in: a rig whose measurement is late, and told so",
         "",
         "The identified command→measurement delay (PARAMS.json `delay_s`) is designed into the "
@@ -386,10 +395,6 @@ def main() -> int:
         *delay_rows(settings),
     ]
     lines += [
-        "",
-        "The three rows with κ or α ≠ their defaults are Nelder–Mead minima of the worst |z| "
-        "with one extra sample (the first two with f_d ≥ 1 Hz, the third at the 1 Hz bound). "
-        "No design is stable over the whole grid with the extra sample.",
         "",
         "## Rest: hands off, 10 s",
         "",
