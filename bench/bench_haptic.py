@@ -49,6 +49,7 @@ TRADE_OFF = (
     (1, 0.005, 12.0, 1, 1.0, 0.0),
     (1, 0.01, 8.0, 2, 1.0, 0.0),
     (1, 0.0, 10.0, 2, 1.0, 0.0),
+    (1, 0.0, 11.0, 2, 1.0, 0.0),
     (2, 0.0, 8.0, 2, 1.0, 0.0),
     (2, 0.0, 12.0, 1, 1.0, 0.0),
     (3, 0.005, 16.0, 1, 1.0, 0.0),
@@ -96,10 +97,14 @@ def trade_off_rows(settings: Settings, rows: tuple[tuple[Any, ...], ...]) -> lis
         delayed = [p for p in grid if p.delay_samples == 1]
         bad1 = sum(not p.stability.stable for p in delayed)
         worst1 = max(p.stability.rig_radius for p in delayed)
+        known = hs.robustness_grid(
+            tuned, "transparent", SPEEDS, delays=(0,), designed_delay_s=1.0 / tuned.loop.rate_hz
+        )
+        bad_known = sum(not p.stability.stable for p in known)
         lines.append(
             f"| {n_h} | {te:g} | {fd:g} | {order} | {kappa:g} | {alpha:g} | "
             f"{pct(r.rms_share)} | {mrad(r.peak_rad)} | "
-            f"{bws[0]:.2f} / {bws[1]:.2f} | {bad0} | {bad1} | {worst1:.4f} |"
+            f"{bws[0]:.2f} / {bws[1]:.2f} | {bad0} | {bad1} | {worst1:.4f} | {bad_known} |"
         )
     return lines
 
@@ -343,11 +348,13 @@ def main() -> int:
         "N: the inversion's horizon (`horizon_samples`), T_e, f_d, DOB order, κ "
         "(`velocity_feedback`), α (`command_smoothing`). Step at 20 m/s "
         "(nonlinear rig, τ̂ feeds the bike); bandwidth from the linear loop; pole grid as above "
-        "(648 points per delay). The first row is the shipped design.",
+        "(648 points per delay; the last column: the rig one sample late and the blocks "
+        "designed for it). The first row is the shipped design.",
         "",
         "| N | T_e [s] | f_d [Hz] | order | κ | α | RMS 20 m/s | peak [mrad] | bandwidth "
-        "20 / 8 m/s [Hz] | unstable, no delay | unstable, +1 sample | worst radius, +1 sample |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "20 / 8 m/s [Hz] | unstable, no delay | unstable, +1 sample | worst radius, +1 sample | "
+        "unstable, 1 sample designed in |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += trade_off_rows(settings, TRADE_OFF)
     lines += [
