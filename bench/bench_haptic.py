@@ -393,8 +393,9 @@ def main() -> int:
         "rows: the delay the blocks are designed for and the rig's real one (the simulator's "
         "sub-sample latency; the pole grid's fractional delay line). Pole grid over the 648 "
         "points at the real delay: unstable (worst radius). Steps: nonlinear rig, τ̂ feeds "
-        "the bike, bounded or not, RMS, peak [mrad]. Bandwidth of the linear loop (θ_h as "
-        "the encoder reads it at the tick, so a late rig loses phase by construction).",
+        "the bike, bounded or not, RMS, peak [mrad] (of δ − θ_h as the encoder reports it, "
+        "late on a late rig). Bandwidth of the linear loop (the bar's true angle at the tick "
+        "against δ).",
         "",
         "| controller | designed [ms] | real [ms] | unstable of 648 | step 20 m/s | "
         "step 8 m/s | bandwidth 20 / 8 m/s [Hz] |",
