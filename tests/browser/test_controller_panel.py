@@ -17,6 +17,8 @@ def test_controller_kind_refusal_and_live_figure(page: Page, api: httpx.Client) 
     # the figure itself in RUN)
     expect(page.locator("#controller-transparency")).to_contain_text("not in RUN", timeout=5000)
     expect(page.locator("#controller-loop")).to_contain_text("largest |z|")
+    delay_ms = 1e3 * before["designed_delay_s"]
+    expect(page.locator("#controller-loop")).to_contain_text(f"{delay_ms:.1f} ms late")
     page.select_option("#controller-kind", "transparent")  # checked as it would drive
     page.fill("#controller-dob_bandwidth_hz", "30")
     page.fill("#controller-tracking_time_constant_s", "0")
