@@ -36,7 +36,7 @@ import numpy as np
 
 from core import observer as ob
 from core import vehicle as vh
-from core.discretize import zoh
+from core.discretize import delay_split, zoh
 from core.handlebar import HandlebarParams
 
 __all__ = [
@@ -154,9 +154,7 @@ def closed_loop(
     Cy[0, 2] = 1.0  # θ_h
     Cy[1, 1] = 1.0  # i
     n_c = controller.A.shape[0]
-    whole = math.floor(delay_samples + 1e-12)
-    frac = max(float(delay_samples) - whole, 0.0)
-    frac = 0.0 if frac < 1e-9 else frac
+    whole, frac = delay_split(float(delay_samples), 1.0)
     # the measurement delay line: whole samples of [θ_h, i]; with a fraction f, the plant
     # state at f dt before each of the last whole + 1 ticks (3 each)
     slots, slot = (whole, 2) if frac == 0.0 else (whole + 1, 3)

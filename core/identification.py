@@ -65,7 +65,7 @@ import numpy as np
 from scipy import optimize, signal
 
 from core.derivatives import design_svf, filter_signal, triangle_hold
-from core.discretize import zoh
+from core.discretize import delay_split, delayed_hold, zoh
 from core.handlebar import HandlebarParams, MotorConstants, nominal_model
 
 PARAMETER_NAMES = ("J_eq", "beta_eq_prime", "beta_s")
@@ -258,15 +258,12 @@ def _delayed_zoh_filter(
         raise ValueError(f"delay_s must be >= 0, got {delay_s!r}")
     n_states = A.shape[0]
     Ad, Bd = zoh(A, B, dt)
-    whole = math.floor(delay_s / dt + 1e-12)
-    frac = delay_s / dt - whole
+    whole, frac = delay_split(delay_s, dt)
     u_late = np.concatenate([np.zeros(whole), u])[: u.size]  # u_{k-m}
-    if frac < 1e-9:
+    if frac == 0.0:
         return _lfilter_ss(Ad, Bd[:, 0], np.zeros(n_states), u_late * m_held)
-    _, B1 = zoh(A, B, frac * dt)
-    A2, B2 = zoh(A, B, (1.0 - frac) * dt)
-    b_early = (A2 @ B1)[:, 0]
-    b_late = B2[:, 0]
+    B_early, B_late = delayed_hold(A, B, dt, frac)
+    b_early, b_late = B_early[:, 0], B_late[:, 0]
     u_early = np.concatenate([[0.0], u_late[:-1]])  # u_{k-m-1}
     # x_{k+1} = Ad x_k + b_early ue_k + b_late ul_k, as x_k = Ad x_{k-1} + b_prev y_{k-1} ...
     return _lfilter_ss(Ad, b_early, np.zeros(n_states), u_early * m_held) + _lfilter_ss(

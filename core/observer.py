@@ -37,7 +37,7 @@ from scipy import optimize, signal
 from scipy.linalg import expm, solve_discrete_are
 
 from core import friction as fr
-from core.discretize import zoh
+from core.discretize import delay_split, delayed_hold, zoh
 from core.handlebar import (
     U_FRICTION,
     U_RIDER,
@@ -651,16 +651,10 @@ def with_delay(obs: TorqueObserver, delay_s: float) -> TorqueObserver:
     """
     if not (math.isfinite(delay_s) and 0.0 <= delay_s <= 0.1):
         raise ValueError(f"delay_s must be in [0, 0.1] s, got {delay_s!r}")
-    dt = obs.dt
-    whole = math.floor(delay_s / dt + 1e-12)
-    frac = delay_s / dt - whole
+    whole, frac = delay_split(delay_s, obs.dt)
     A_o, B_o, _ = augmented_model(obs.plant)
-    if frac < 1e-9:
-        early, late = np.zeros(4), obs.Bd[:, 0].copy()
-    else:
-        _, B1 = zoh(A_o, B_o, frac * dt)
-        A2, B2 = zoh(A_o, B_o, (1.0 - frac) * dt)
-        early, late = (A2 @ B1)[:, 0], B2[:, 0]
+    b_early, b_late = delayed_hold(A_o, B_o, obs.dt, frac)
+    early, late = b_early[:, 0], b_late[:, 0]
     return replace(
         obs, delay_s=float(delay_s), delay_samples=whole, voltage_early=early, voltage_late=late
     )

@@ -41,7 +41,7 @@ import numpy as np
 from scipy import signal
 
 from core import observer as ob
-from core.discretize import zoh
+from core.discretize import delay_split, delayed_hold, zoh
 from core.handlebar import HandlebarParams
 
 __all__ = [
@@ -353,17 +353,14 @@ def _delay_columns(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The DOB's delayed time update and the predictor to the tick (see design_transparency)."""
     n = Ad.shape[0]
-    whole = math.floor(delay_s / dt + 1e-12)
-    frac = max(delay_s / dt - whole, 0.0)
-    if frac < 1e-9:
-        frac = 0.0
-        early, late = np.zeros(n), bd.copy()
+    whole, frac = delay_split(delay_s, dt)
+    b_early, b_late = delayed_hold(A, b_u, dt, frac)  # the same columns as the estimators'
+    early, late = b_early[:, 0], b_late[:, 0]
+    if frac == 0.0:
         part_state, part_input = np.eye(n), np.zeros(n)  # Φ(0), Γ(0)
     else:
         part_state, part_gamma = zoh(A, b_u, frac * dt)  # Φ(f dt), Γ(f dt)
-        rest_state, rest_gamma = zoh(A, b_u, (1.0 - frac) * dt)
         part_input = part_gamma[:, 0]
-        early, late = rest_state @ part_input, rest_gamma[:, 0]
     columns = np.zeros((n, whole + 1))
     power = np.eye(n)  # Φ((j−1) dt) for u_{k−j}
     for j in range(1, whole + 1):
