@@ -1,7 +1,8 @@
 """Haptic transparency of both controllers (issue 12): step, sines, chirp, robustness, rest.
 
 Run: ``.venv/bin/python bench/bench_haptic.py`` — prints the tables and writes them to
-``bench/results/haptic.md``. Everything runs on the nonlinear rig simulator with the shipped
+``bench/results/haptic.md``. ``--delay-schedule`` prints only the scan of a tuning chosen by
+the designed delay (docs/haptic.md). Everything runs on the nonlinear rig simulator with the shipped
 constants (config/rig.toml, handlebar.toml, sharp1971.toml, countersteer.toml), the blocks
 designed for the nominal plant exactly as the console designs them (backend/report/haptic.py),
 except the pole grids, which close the whole loop as one linear system
@@ -200,11 +201,73 @@ def delay_rows(settings: Settings) -> list[str]:
 
 KINDS_DELAY = ("transparent", "paper")
 
+# the scan of a tuning chosen by the designed delay (docs/haptic.md): fastest first
+SCHEDULE_DELAYS_MS = (0.0, 2.5, 5.0, 7.5, 10.0)
+SCHEDULE_TUNINGS = tuple(itertools.product((11.0, 10.0, 9.0, 8.0), (0.0, 0.0025, 0.005)))
+
+
+def schedule_rows(settings: Settings, tolerance_s: float = 0.001) -> list[str]:
+    """Per designed delay, the fastest (f_d, T_e) of SCHEDULE_TUNINGS whose 648-point grid
+    holds with the rig as late as designed and ``tolerance_s`` either way (not earlier than
+    no delay), with its worst step of 20 / 8 m/s (τ̂ or the true torque to the bike) and its
+    bandwidth. ``--delay-schedule``: printed, not part of the default run (about 2 min)."""
+    lines = []
+    f_hz = np.linspace(0.05, 6.0, 300)
+    dt = 1.0 / settings.loop.rate_hz
+    for designed_ms in SCHEDULE_DELAYS_MS:
+        designed = 1e-3 * designed_ms
+        row = f"| {designed_ms:g} | none of the scan | | | |"
+        for fd, te in SCHEDULE_TUNINGS:
+            tuned = settings.model_copy(
+                update={
+                    "controller": settings.controller.model_copy(
+                        update={"tracking_time_constant_s": te, "dob_bandwidth_hz": fd}
+                    )
+                }
+            )
+            around = (designed - tolerance_s, designed, designed + tolerance_s)
+            reals = [r for r in around if r >= 0.0]
+            grid = hs.robustness_grid(
+                tuned,
+                "transparent",
+                SPEEDS,
+                delays=tuple((r - designed) / dt for r in reals),
+                designed_delay_s=designed,
+            )
+            if any(not p.stability.stable for p in grid):
+                continue
+            steps = [
+                hs.step_case(
+                    tuned, "transparent", v, bike_from_true_torque=t, designed_delay_s=designed
+                )
+                for v in SPEEDS
+                for t in (False, True)
+            ]
+            bws = [
+                hs.bandwidth_hz(f_hz, hs.bode(tuned, "transparent", v, f_hz, designed))
+                for v in SPEEDS
+            ]
+            peak, rms = max(r.peak_rad for r in steps), max(r.rms_share for r in steps)
+            row = (
+                f"| {designed_ms:g} | f_d {fd:g} Hz, T_e {1e3 * te:g} ms | {mrad(peak)} | "
+                f"{pct(rms)} | {bws[0]:.2f} / {bws[1]:.2f} |"
+            )
+            break
+        lines.append(row)
+    return lines
+
 
 def main() -> int:
     if "--trade-off-rows" in sys.argv[1:]:  # only the rows of TRADE_OFF[from:], printed
         start = int(sys.argv[sys.argv.index("--trade-off-rows") + 1])
         print("\n".join(trade_off_rows(load_settings(), TRADE_OFF[start:])))
+        return 0
+    if "--delay-schedule" in sys.argv[1:]:
+        print(
+            "| designed delay [ms] | fastest tuning holding ±1 ms | worst peak [mrad] | "
+            "worst RMS | bandwidth 20 / 8 m/s [Hz] |\n|---|---|---|---|---|"
+        )
+        print("\n".join(schedule_rows(load_settings())))
         return 0
     settings = load_settings()
     t0 = time.perf_counter()
