@@ -694,6 +694,10 @@ class Console:
             "parameters": self.parameters.as_dict(self.rig_constants),
             "gains": self.gains.__dict__,
             "observer": self.observer_config.as_dict(),
-            "controller": {"kind": self.controller_kind, **self.transparency_gains.as_dict()},
+            "controller": {
+                "kind": self.controller_kind,
+                **self.transparency_gains.as_dict(),
+                "designed_delay_s": self.runtime.design.delay_s,
+            },
             "rate_hz": self.settings.loop.rate_hz,
         }

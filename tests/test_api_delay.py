@@ -59,6 +59,7 @@ def transparency_share(client: TestClient, c: Console, delay_s: float) -> tuple[
     r = client.put("/api/controller", json={"kind": "transparent"})
     assert r.status_code == 200, r.text
     assert r.json()["designed_delay_s"] == pytest.approx(delay_s)
+    assert c.sidecar()["controller"]["designed_delay_s"] == pytest.approx(delay_s)  # recordings
     r = client.post("/api/arm")
     assert r.status_code == 200 and r.json()["mode"] == "RUN", r.text
     ticks(c, round(1.5 / c.dt))  # the arm blend is over
