@@ -45,6 +45,24 @@ def row(name: str, values: list[float]) -> str:
     )
 
 
+def long_tasks_ms(probe: dict) -> float:
+    """How much of the press → frame interval the page's long tasks took (their overlap)."""
+    return sum(
+        max(0.0, min(start + length, probe["shown"]) - max(start, probe["pressed"]))
+        for start, length, _ in probe["longTasks"]
+    )
+
+
+def long_task_owners(probe: dict) -> str:
+    """Whose the overlapping long tasks were (the page itself, or one of its frames)."""
+    owners = {
+        whose
+        for start, length, whose in probe["longTasks"]
+        if min(start + length, probe["shown"]) > max(start, probe["pressed"])
+    }
+    return ", ".join(sorted(owners)) or "none"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presses", type=int, default=20)
@@ -55,6 +73,7 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     lines = []
+    worst: list[tuple[str, dict]] = []  # each case's slowest press, split
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         srv = Server(data_dir=Path(tmp))
@@ -72,12 +91,16 @@ def main() -> int:
                     )
                     page.wait_for_timeout(3000)  # viser loaded and drawing
                 for from_run in (False, True):
-                    shown, confirmed = measure_estop(page, api, args.presses, from_run=from_run)
+                    probes: list[dict] = []
+                    shown, confirmed = measure_estop(
+                        page, api, args.presses, from_run=from_run, probes=probes
+                    )
                     label = ("3D view shown" if view3d else "3D view hidden") + (
                         ", from RUN" if from_run else ", from IDLE"
                     )
                     lines.append(row(f"{label}: press → ESTOP on screen", shown))
                     lines.append(row(f"{label}: press → confirmed by a sample", confirmed))
+                    worst.append((label, max(probes, key=lambda p: p["shown"] - p["pressed"])))
                 context.close()
             api.close()
         finally:
@@ -100,6 +123,21 @@ def main() -> int:
             "| case | presses | median | p90 | p99 | max |",
             "|---|---|---|---|---|---|",
             *lines,
+            "",
+            "Each case's slowest press, split: press → the page's pointerdown listener ran "
+            "(the main thread was busy), → the badge switched (the click handler), → the "
+            "next frame; and the main-thread long tasks (> 50 ms) overlapping the press.",
+            "",
+            "| case | on screen | before the listener | to the switch | to the frame | "
+            "long tasks |",
+            "|---|---|---|---|---|---|",
+            *(
+                f"| {label} | {p['shown'] - p['pressed']:.0f} | "
+                f"{p['handled'] - p['pressed']:.0f} | {p['switched'] - p['handled']:.0f} | "
+                f"{p['shown'] - p['switched']:.0f} | {long_tasks_ms(p):.0f} "
+                f"({long_task_owners(p)}) |"
+                for label, p in worst
+            ),
             "",
         ]
     )

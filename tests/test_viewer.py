@@ -444,3 +444,26 @@ def test_a_new_sample_that_looks_the_same_is_not_sent_again(viewer) -> None:
     source.sample = make_sample(12, roll_rad=0.2, rider_torque_nm=2.0)  # a visible change
     assert wait_until(lambda: v.stats().last_seq == 12)
     assert v.stats().frames_published == published + 1
+
+
+def test_a_torque_jittering_around_zero_does_not_flip_the_label() -> None:
+    """At rest the estimate jitters by a few mN m around zero: "-0.00" against "+0.00" made a
+    new label, and so a frame in every browser, at the publisher's full rate (measured: 30
+    frames/s in IDLE with nobody touching anything; software WebGL then took the CPU the
+    e-stop's feedback needs)."""
+    plus, minus = make_sample(1, rider_torque_nm=0.003), make_sample(2, rider_torque_nm=-0.003)
+    assert readout_text(plus) == readout_text(minus)
+    assert "τ̂ +0.00 N m" in readout_text(minus)
+    assert "φ +0.0°" in readout_text(make_sample(3, roll_rad=-1e-4))
+    assert "τ̂ -0.01 N m" in readout_text(make_sample(4, rider_torque_nm=-0.006))  # still signed
+
+
+def test_a_bike_at_rest_with_a_jittering_estimate_is_drawn_once(viewer) -> None:
+    v, source, _port = viewer
+    source.sample = make_sample(1, mode="IDLE", rider_torque_nm=0.002)
+    assert wait_until(lambda: v.stats().last_seq == 1)
+    published = v.stats().frames_published
+    for seq in range(2, 12):
+        source.sample = make_sample(seq, mode="IDLE", rider_torque_nm=0.004 * (-1) ** seq)
+        assert wait_until(lambda seq=seq: v.stats().last_seq == seq)
+    assert v.stats().frames_published == published

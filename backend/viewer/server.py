@@ -363,19 +363,15 @@ class BikeViewer:
         if self._picture is None or self._stale_shown:
             return False
         old, old_text = self._picture
+        shapes = ["bike_wxyz", "rear_wxyz", "front_wxyz", "bar_wxyz", "ghost_wxyz"]
+        if pose.torque_arrow_visible:  # a hidden arrow's length is not seen
+            shapes.append("torque_arrow_m")
         return (
             text == old_text
             and pose.torque_arrow_visible == old.torque_arrow_visible
             and all(
                 np.allclose(getattr(pose, name), getattr(old, name), rtol=0.0, atol=1e-4)
-                for name in (
-                    "bike_wxyz",
-                    "rear_wxyz",
-                    "front_wxyz",
-                    "bar_wxyz",
-                    "ghost_wxyz",
-                    "torque_arrow_m",
-                )
+                for name in shapes
             )
         )
 
@@ -407,14 +403,22 @@ class BikeViewer:
         )
 
 
+def signed(x: float, digits: int) -> str:
+    """``x`` with its sign to ``digits`` decimals; what rounds to zero is "+0.0…", never "-0.0…"
+    (a value jittering around zero would otherwise flip the label, and every browser would
+    render a new frame at the publisher's rate for nothing)."""
+    value = round(x, digits) + 0.0  # −0.0 + 0.0 is +0.0
+    return f"{value:+.{digits}f}"
+
+
 def readout_text(s: TelemetrySample) -> str:
     """The label over the bike: mode, speed, θ_h vs δ, estimated rider torque."""
 
     def deg(x: float | None) -> str:
-        return "—" if x is None or not math.isfinite(x) else f"{math.degrees(x):+.1f}°"
+        return "—" if x is None or not math.isfinite(x) else f"{signed(math.degrees(x), 1)}°"
 
     torque = s.rider_torque_nm
-    torque_txt = "—" if torque is None or not math.isfinite(torque) else f"{torque:+.2f} N m"
+    torque_txt = "—" if torque is None or not math.isfinite(torque) else f"{signed(torque, 2)} N m"
     return (
         f"{s.mode}  {s.speed_m_s:.1f} m/s\n"
         f"θ_h {deg(s.steer_angle_rad)}  δ {deg(s.steer_ref_rad)}\n"

@@ -217,14 +217,24 @@ def settle(server: Server, control_time_s: float = 2.0, timeout_s: float = 10.0)
 # Armed before each press: the press's event timestamp, and the first animation frame after the
 # badge says ESTOP (the frame that paints it), both on the page's performance.now() clock.
 ESTOP_PROBE_JS = """() => {
-  const w = (window.__estopProbe = { pressed: null, shown: null });
+  // pressed: the pointerdown's timestamp; handled: when the page's pointerdown listener ran
+  // (the main thread's delay before it); switched: the badge changed; shown: the next frame.
+  // longTasks: [start, duration, whose] of main-thread tasks over 50 ms from the probe on
+  // (whose: "self", or a frame of the page: "cross-origin-descendant" is the 3D view).
+  const w = (window.__estopProbe = {
+    pressed: null, handled: null, switched: null, shown: null, longTasks: [],
+  });
+  new PerformanceObserver((list) => {
+    for (const e of list.getEntries()) w.longTasks.push([e.startTime, e.duration, e.name]);
+  }).observe({ type: "longtask" });
   window.addEventListener("pointerdown", (ev) => {
-    if (ev.target.closest("#estop")) w.pressed = ev.timeStamp;
+    if (ev.target.closest("#estop")) { w.pressed = ev.timeStamp; w.handled = performance.now(); }
   }, { capture: true, once: true });
   const badge = document.getElementById("mode");
   const obs = new MutationObserver(() => {
     if (badge.textContent === "ESTOP" && w.shown === null) {
       obs.disconnect();
+      w.switched = performance.now();
       requestAnimationFrame(() => { w.shown = performance.now(); });
     }
   });
@@ -233,11 +243,12 @@ ESTOP_PROBE_JS = """() => {
 
 
 def measure_estop(  # type: ignore[no-untyped-def]
-    page, api: httpx.Client, presses: int, *, from_run: bool = False
+    page, api: httpx.Client, presses: int, *, from_run: bool = False, probes=None
 ) -> tuple[list[float], list[float]]:
     """Click the e-stop ``presses`` times (from IDLE each time, or from RUN with ``from_run``:
     the bike moving, the 3D view drawing every frame): the ms from the press to the frame
-    showing ESTOP, and to the console's confirmation (the first ESTOP sample or status)."""
+    showing ESTOP, and to the console's confirmation (the first ESTOP sample or status).
+    ``probes``: a list that gets each press's probe (its split, ESTOP_PROBE_JS)."""
     shown: list[float] = []
     confirmed: list[float] = []
     start = "RUN" if from_run else "IDLE"
@@ -261,6 +272,8 @@ def measure_estop(  # type: ignore[no-untyped-def]
         page.wait_for_function("window.__estopProbe.shown !== null", timeout=15000)
         probe = page.evaluate("window.__estopProbe")
         shown.append(probe["shown"] - probe["pressed"])
+        if probes is not None:
+            probes.append(probe)
         page.wait_for_function(
             "window.countersteer.statusBar.estopTimes.at(-1)[2] !== null", timeout=15000
         )
