@@ -1,10 +1,11 @@
 """E-stop feedback in the dashboard: press → ESTOP on screen, and → confirmed by the console.
 
 One ``countersteer serve`` (simulated rig) and Debian's chromium (headless, software WebGL),
-the 3D view hidden and shown, ``--presses`` clicks each from IDLE and from RUN (the bike
-moving: the 3D view draws every frame). "Shown" is the
-first animation frame after the badge says ESTOP (the frame that paints it), from the press
-event's timestamp; "confirmed" is when the first ESTOP sample (or status) reached the page.
+the 3D view hidden and shown, ``--presses`` clicks each from IDLE (the bike at rest: the 3D
+view drawn once) and from RUN (the bike moving under a rider's 2 N m, 0.5 Hz sine: the 3D view
+draws every frame). "Shown" is the first animation frame after the badge says ESTOP (the
+frame that paints it), from the press event's timestamp; "confirmed" is when the first ESTOP
+sample (or status) reached the page.
 Prints a markdown table and writes bench/results/dashboard.md.
 
     .venv/bin/python bench/bench_dashboard.py [--presses 20]

@@ -242,13 +242,16 @@ ESTOP_PROBE_JS = """() => {
 }"""
 
 
+MOVING_RIDER = {"profile": "sine", "torque_nm": 2.0, "frequency_hz": 0.5}
+
+
 def measure_estop(  # type: ignore[no-untyped-def]
     page, api: httpx.Client, presses: int, *, from_run: bool = False, probes=None
 ) -> tuple[list[float], list[float]]:
     """Click the e-stop ``presses`` times (from IDLE each time, or from RUN with ``from_run``:
-    the bike moving, the 3D view drawing every frame): the ms from the press to the frame
-    showing ESTOP, and to the console's confirmation (the first ESTOP sample or status).
-    ``probes``: a list that gets each press's probe (its split, ESTOP_PROBE_JS)."""
+    the bike moving under MOVING_RIDER, the 3D view drawing every frame): the ms from the press
+    to the frame showing ESTOP, and to the console's confirmation (the first ESTOP sample or
+    status). ``probes``: a list that gets each press's probe (its split, ESTOP_PROBE_JS)."""
     shown: list[float] = []
     confirmed: list[float] = []
     start = "RUN" if from_run else "IDLE"
@@ -256,6 +259,9 @@ def measure_estop(  # type: ignore[no-untyped-def]
         bring_to_idle(api)
         if from_run:  # the page holds the operator lease
             api.post("/api/arm", headers={"X-Countersteer-Request": "1"})
+            # the bike under way: a rider's sine moves it, so the 3D view draws every frame
+            # (a bike at rest is drawn once)
+            api.put("/api/rider", json=MOVING_RIDER, headers={"X-Countersteer-Request": "1"})
         page.wait_for_function(
             f"document.getElementById('mode').textContent === '{start}' && "
             "window.countersteer.statusBar.estopPending === null",
@@ -279,6 +285,9 @@ def measure_estop(  # type: ignore[no-untyped-def]
         )
         t = page.evaluate("window.countersteer.statusBar.estopTimes.at(-1)")
         confirmed.append(t[2] - t[0])
+    if from_run:
+        hands_off = {"profile": "hands_off"}
+        api.put("/api/rider", json=hands_off, headers={"X-Countersteer-Request": "1"})
     bring_to_idle(api)
     return shown, confirmed
 
