@@ -90,19 +90,28 @@ def test_linear_loop_equals_tick_by_tick_simulation(kind, delay):
     """Rider-torque step on the linear rig: the matrix model and the real blocks run on the
     simulator give the same θ_h and δ at every tick (to rounding)."""
     blocks = _blocks(LINEAR, kind)
+    _step_agrees(blocks, _linear_rig(LINEAR), delay, sim_delay_samples=delay)
+
+
+def _step_agrees(  # type: ignore[no-untyped-def]
+    blocks, rig, loop_delay_samples, *, sim_delay_samples=0, angle="steer_angle_rad", atol=1e-9
+) -> None:
+    """A 10 N m rider step: the simulator on ``rig`` and the matrix loop (measurement
+    ``loop_delay_samples`` late) give the same θ_h (``angle`` of the trace) and δ per tick."""
     n = 150
     rider = RiderProfile("step", torque_nm=10.0, start_s=0.05)
-    trace = simulate_loop(_linear_rig(LINEAR), blocks, rider, n, DT, delay_samples=delay)
-    loop = _loop(LINEAR, blocks, delay_samples=delay)
+    trace = simulate_loop(rig, blocks, rider, n, DT, delay_samples=sim_delay_samples)
+    loop = _loop(LINEAR, blocks, delay_samples=loop_delay_samples)
     torque = np.array([10.0 if k >= 5 else 0.0 for k in range(n + 1)])
     theta, delta = _linear_trajectory(loop, torque, np.zeros(loop.M.shape[0]))
     # an unstable loop (the transparent one with an extra delay) grows into the reference
     # clamp (10 rad here): compare while everything is linear
     m = int(np.argmax(np.abs(trace.steer_ref_rad) > 1.0)) or n - 1
-    scale = np.max(np.abs(trace.steer_angle_rad[:m]))
+    angles = getattr(trace, angle)
+    scale = np.max(np.abs(angles[:m]))
     assert scale > 1e-3 and m > 50
-    np.testing.assert_allclose(trace.steer_angle_rad[:m], theta[:m], atol=1e-9 * scale)
-    np.testing.assert_allclose(trace.steer_ref_rad[:m], delta[:m], atol=1e-9 * scale)
+    np.testing.assert_allclose(angles[:m], theta[:m], atol=atol * scale)
+    np.testing.assert_allclose(trace.steer_ref_rad[:m], delta[:m], atol=atol * scale)
 
 
 @pytest.mark.parametrize(
@@ -131,19 +140,9 @@ def test_a_late_measurement_and_a_delay_aware_design_agree_with_the_simulator(
             transparency=tr.design_transparency(LINEAR, DT, c.gains, delay_s=designed_s),
         ),
     )
-    n = 150
-    rider = RiderProfile("step", torque_nm=10.0, start_s=0.05)
     rig = replace(_linear_rig(LINEAR), imperfections=RigImperfections(measurement_latency_s=late_s))
-    trace = simulate_loop(rig, blocks, rider, n, DT)
-    loop = _loop(LINEAR, blocks, delay_samples=late_s / DT)
-    torque = np.array([10.0 if k >= 5 else 0.0 for k in range(n + 1)])
-    theta, delta = _linear_trajectory(loop, torque, np.zeros(loop.M.shape[0]))
-    m = int(np.argmax(np.abs(trace.steer_ref_rad) > 1.0)) or n - 1
-    scale = np.max(np.abs(trace.true_angle_rad[:m]))
-    assert scale > 1e-3 and m > 50
     # the loop's θ row is the plant's angle at the tick; the trace's encoder angle is late
-    np.testing.assert_allclose(trace.true_angle_rad[:m], theta[:m], atol=1e-8 * scale)
-    np.testing.assert_allclose(trace.steer_ref_rad[:m], delta[:m], atol=1e-8 * scale)
+    _step_agrees(blocks, rig, late_s / DT, angle="true_angle_rad", atol=1e-8)
 
 
 def test_hands_as_spring_damper_inertia_agree_with_the_simulator():
