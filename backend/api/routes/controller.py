@@ -116,7 +116,7 @@ def controller_dict(console: Console) -> dict[str, Any]:
         ],
         **console.transparency_gains.as_dict(),
         "stiffness_v_per_rad": design.bank.transparency.stiffness_v_per_rad,
-        "designed_delay_s": design.bank.transparency.delay_s,
+        "designed_delay_s": design.delay_s,
         "closed_loop_poles": poles_list(list(verdict.poles)),
         "loop_radius": verdict.rig_radius,
         "transparency": transparency_figure(console).model_dump(),
