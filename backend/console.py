@@ -45,6 +45,7 @@ from core import vehicle as vh
 from core.handlebar import HandlebarParams
 from core.haptic_analysis import LoopStability
 from core.rider import RiderProfile
+from core.transparency import TransparencyGains
 
 log = logging.getLogger(__name__)
 COMMAND_TIMEOUT_PERIODS = 50
@@ -104,6 +105,7 @@ class Console:
         self.vehicle_name = settings.bike.vehicle  # core.vehicle.VEHICLES; PUT /api/vehicle
         self.param_store = ParameterStore(self.data_dir)
         self.controller_kind, self.transparency_gains = controller_from_settings(settings)
+        self.delay_margin_s = settings.controller.delay_margin_s
         self._loop_verdict: tuple[ControlDesign, LoopStability] | None = None
         applied = AppliedSettings(
             gains=pid.PidGains(**settings.pid.model_dump()),
@@ -274,8 +276,18 @@ class Console:
         return self.parameters.plant(self.rig_constants)
 
     def _design(
-        self, params: ParameterSet, gains: pid.PidGains, obs: ObserverConfig, speed_m_s: float
+        self,
+        params: ParameterSet,
+        gains: pid.PidGains,
+        obs: ObserverConfig,
+        speed_m_s: float,
+        *,
+        controller_kind: str | None = None,
+        transparency_gains: TransparencyGains | None = None,
+        delay_margin_s: float | None = None,
     ) -> ControlDesign:
+        """Every block for ``params`` (the controller's kind, tuning and delay margin: the
+        console's unless given)."""
         return build_design(
             plant=params.plant(self.rig_constants),
             dt=self.dt,
@@ -287,8 +299,9 @@ class Console:
             direct_cutoff_hz=self.settings.direct.derivative_cutoff_hz,
             coulomb_nm=params.friction_nm(),
             delay_s=params.delay_s,
-            controller_kind=self.controller_kind,
-            transparency_gains=self.transparency_gains,
+            controller_kind=controller_kind or self.controller_kind,
+            transparency_gains=transparency_gains or self.transparency_gains,
+            delay_margin_s=self.delay_margin_s if delay_margin_s is None else delay_margin_s,
         )
 
     def _run(self, command: cmd.Command) -> Any:
@@ -506,21 +519,46 @@ class Console:
             self._loop_verdict = cached
         return cached[1]
 
-    def set_controller(self, kind: str | None = None, **gains: Any) -> ControlDesign:
-        """Switch the active controller and/or retune the transparency controller; an
-        unstable loop is refused with its poles and nothing changes."""
+    def set_controller(
+        self, kind: str | None = None, delay_margin_s: float | None = None, **gains: Any
+    ) -> ControlDesign:
+        """Switch the active controller and/or retune the transparency controller; a new
+        ``delay_margin_s`` redesigns the torque estimators too (every block assumes the same
+        delay). An unstable loop is refused with its poles and nothing changes."""
         with self._settings_lock:
             kind = kind or self.controller_kind
+            current = self.runtime.design
+            margin = current.delay_margin_s if delay_margin_s is None else delay_margin_s
             try:
                 new_gains = replace(self.transparency_gains, **gains)
-                bank = design_bank_like(self.runtime.design, kind, new_gains)
+                if margin == current.delay_margin_s:
+                    design = replace(
+                        current, controllers=design_bank_like(current, kind, new_gains)
+                    )
+                else:
+                    design = self._design(
+                        self.parameters,
+                        self.gains,
+                        self.observer_config,
+                        current.bike.speed_m_s,
+                        controller_kind=kind,
+                        transparency_gains=new_gains,
+                        delay_margin_s=margin,
+                    )
+                    design = replace(design, bike=current.bike, observer_kind=current.observer_kind)
             except (TypeError, ValueError, LookupError) as exc:
                 raise ConsoleError("validation_error", str(exc), 422) from None
-            design = replace(self.runtime.design, controllers=bank)
             self.check_loop(design)
             self._apply_design(design)
             self.controller_kind, self.transparency_gains = kind, new_gains
-        self.event("controller", f"controller {kind}", kind=kind, **new_gains.as_dict())
+            self.delay_margin_s = margin
+        self.event(
+            "controller",
+            f"controller {kind}",
+            kind=kind,
+            **new_gains.as_dict(),
+            delay_margin_s=margin,
+        )
         return design
 
     def _apply_design(self, design: ControlDesign, **changes: Any) -> None:
@@ -697,6 +735,7 @@ class Console:
             "controller": {
                 "kind": self.controller_kind,
                 **self.transparency_gains.as_dict(),
+                "delay_margin_s": self.runtime.design.delay_margin_s,
                 "designed_delay_s": self.runtime.design.delay_s,
             },
             "rate_hz": self.settings.loop.rate_hz,

@@ -137,6 +137,8 @@ class ControllerSettings(_Section):
     horizon_samples: int = Field(1, ge=1, le=10)
     velocity_feedback: float = Field(1.0, ge=0.0, le=3.0)
     command_smoothing: float = Field(0.0, ge=0.0, lt=1.0)
+    # every block (torque estimators too) designed for the identified delay + this margin
+    delay_margin_s: float = Field(0.0, ge=0.0, le=0.05)
 
 
 class ObserverSettings(_Section):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pytest
 
+from backend.control.blocks import ROBUST_TUNING
 from backend.report import haptic as hs
 from backend.settings import load_settings
 
@@ -40,3 +41,44 @@ def test_one_sample_designed_in_keeps_the_step_within_twice_the_target(speed_m_s
     # and the delay is really there: the same blocks without it designed in do worse
     blind = hs.step_case(settings, "transparent", speed_m_s, delay_samples=1)
     assert blind.rms_share > step.rms_share
+
+
+# An unknown extra sample (docs/haptic.md, "An unknown extra sample"): the robust tuning
+# designs every block for 9 ms more than identified; the rig is anywhere from as late as
+# identified to one full sample later, and the blocks are not told which.
+UNKNOWN_LATE_SAMPLES = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def robust_settings(**changes: float):
+    return hs.with_controller(
+        load_settings(controller={"kind": "transparent"}), **{**ROBUST_TUNING, **changes}
+    )
+
+
+def test_the_robust_tuning_holds_the_whole_grid_up_to_a_sample_later_than_identified():
+    """Every one of the 648 points stable at each rig delay from 0 to 10 ms later than
+    identified. The margin is what does it: the same tuning designed for the identified delay
+    (margin 0) loses points one sample late, and so does the shipped tuning (64)."""
+    grid = hs.robustness_grid(
+        robust_settings(), "transparent", (20.0, 8.0), delays=UNKNOWN_LATE_SAMPLES
+    )
+    assert len(grid) == 648 * len(UNKNOWN_LATE_SAMPLES)
+    unstable = [p for p in grid if not p.stability.stable]
+    assert not unstable, unstable[0]
+    for settings in (robust_settings(delay_margin_s=0.0), load_settings()):
+        late = hs.robustness_grid(settings, "transparent", (20.0, 8.0), delays=(1.0,))
+        assert any(not p.stability.stable for p in late)
+
+
+@pytest.mark.parametrize("speed_m_s", [20.0, 8.0])
+@pytest.mark.parametrize("late_samples", [0, 1])
+def test_the_robust_tuning_keeps_the_step_within_twice_the_target(speed_m_s, late_samples):
+    """The nonlinear rig as late as identified (0) or one sample later (its own latency
+    model: the encoder angle as reported, as the targets are), nobody told: the 10 N m step
+    within 2x the issue's target, bounded. (By the bar's true angle the late peak is 10.9
+    mrad, as 10.3 with the sample designed in: docs/haptic.md.)"""
+    rig = hs.perturbed_rig(latency_s=late_samples * ONE_SAMPLE_S)
+    step = hs.step_case(robust_settings(), "transparent", speed_m_s, rig=rig)
+    assert step.stable
+    assert step.rms_share <= 2 * STEP_RMS_TARGET
+    assert step.peak_rad <= 2 * STEP_PEAK_TARGET_RAD

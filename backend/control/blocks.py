@@ -29,6 +29,8 @@ from core.handlebar import HandlebarParams
 if TYPE_CHECKING:
     from backend.settings import Settings
 
+MAX_MARGIN_S = 0.05  # a delay margin beyond this is not a rig's unknown latency
+
 
 @dataclass(frozen=True)
 class ObserverConfig:
@@ -79,8 +81,14 @@ class ControlDesign:
     pid: pid.PidGains
     bike: vh.DiscreteVehicle
     controllers: ctl.ControllerBank | None = None  # None: the paper's PID, default tuning
+    # designed for the identified delay plus this margin: a command path up to a sample later
+    # than identified (docs/haptic.md, "An unknown extra sample") [s]
+    delay_margin_s: float = 0.0
 
     def __post_init__(self) -> None:
+        m = self.delay_margin_s
+        if isinstance(m, bool) or not isinstance(m, int | float) or not 0.0 <= m <= MAX_MARGIN_S:
+            raise ValueError(f"delay_margin_s must be in [0, {MAX_MARGIN_S:g}] s, got {m!r}")
         # One source of truth for the PID gains: `replace(design, pid=...)` keeps the bank
         # in step (the console changes gains that way).
         bank = self.controllers
@@ -104,12 +112,36 @@ class ControlDesign:
 
     @property
     def delay_s(self) -> float:
-        """The command→measurement delay every block is designed for (the identified one)."""
+        """The command→measurement delay every block is designed for: the identified one plus
+        ``delay_margin_s``."""
         return float(self.estimators.luenberger.delay_s)
+
+    @property
+    def rig_delay_s(self) -> float:
+        """The rig's identified delay: how late the loop check takes the measurement to be."""
+        return max(0.0, self.delay_s - self.delay_margin_s)
 
     @property
     def controller_kind(self) -> str:
         return self.bank.kind
+
+
+# Named tunings of the transparency controller, as [controller] settings (GET /api/controller
+# ``tunings``; docs/haptic.md). "robust": every block designed for 9 ms more than identified,
+# f_d 8.2 Hz, T_e 9 ms, κ 0.9: stable over the 648-point grid with the rig up to one sample
+# (10 ms) later than identified, at the cost of bandwidth (bench/results/haptic.md).
+SHIPPED_TUNING: dict[str, float] = {
+    **tr.default_transparency_gains().as_dict(),
+    "delay_margin_s": 0.0,
+}
+ROBUST_TUNING: dict[str, float] = {
+    **SHIPPED_TUNING,
+    "tracking_time_constant_s": 0.009,
+    "dob_bandwidth_hz": 8.2,
+    "velocity_feedback": 0.9,
+    "delay_margin_s": 0.009,
+}
+TUNINGS: dict[str, dict[str, float]] = {"shipped": SHIPPED_TUNING, "robust": ROBUST_TUNING}
 
 
 def controller_from_settings(settings: Any) -> tuple[str, tr.TransparencyGains]:
@@ -218,9 +250,16 @@ def build_design(
     delay_s: float = 0.0,
     controller_kind: str = "paper",
     transparency_gains: tr.TransparencyGains | None = None,
+    delay_margin_s: float = 0.0,
 ) -> ControlDesign:
-    """Design every block for ``plant`` at ``dt``; ``coulomb_nm`` ``(f₊, f₋)`` and ``delay_s``
-    go to the estimators (:func:`build_estimators`). Raises ValueError on an impossible spec."""
+    """Design every block for ``plant`` at ``dt``; ``coulomb_nm`` ``(f₊, f₋)`` go to the
+    estimators (:func:`build_estimators`); the estimators and the controllers are designed for
+    the identified ``delay_s`` plus ``delay_margin_s`` (all of them: a torque estimator and a
+    controller that assume different delays fight, bench/results/haptic.md). Raises
+    ValueError on an impossible spec."""
+    if not (math.isfinite(delay_margin_s) and 0.0 <= delay_margin_s <= MAX_MARGIN_S):
+        raise ValueError(f"delay_margin_s must be in [0, {MAX_MARGIN_S:g}] s, got {delay_margin_s}")
+    designed_s = delay_s + delay_margin_s
     if observer.kind not in OBSERVER_KINDS:
         raise ValueError(
             f"unknown observer kind {observer.kind!r}; known: {', '.join(OBSERVER_KINDS)}"
@@ -233,7 +272,7 @@ def build_design(
         torque_random_walk_nm_per_sqrt_s=torque_random_walk_nm_per_sqrt_s,
         direct_cutoff_hz=direct_cutoff_hz,
         coulomb_nm=coulomb_nm,
-        delay_s=delay_s,
+        delay_s=designed_s,
     )
     return ControlDesign(
         dt=dt,
@@ -249,8 +288,9 @@ def build_design(
             gains,
             transparency_gains or tr.default_transparency_gains(),
             encoder_quantum_rad=2.0 * math.pi / sensors.encoder_counts_per_rev,
-            delay_s=delay_s,
+            delay_s=designed_s,
         ),
+        delay_margin_s=delay_margin_s,
     )
 
 
@@ -373,8 +413,9 @@ def loop_stability(
     design: ControlDesign, hands: tuple[ha.Hands, ...] = HANDS_GRID
 ) -> ha.LoopStability:
     """The whole loop as the design would run it — active controller with its feed-forward,
-    active torque estimator, bike at its speed — on the nominal plant with the delay it was
-    designed for (the identified one; no extra), for every hand impedance of ``hands``: the
+    active torque estimator, bike at its speed — on the nominal plant measured as late as
+    identified (``rig_delay_s``: without the design's margin, no extra), for every hand
+    impedance of ``hands``: the
     least stable verdict (core.haptic_analysis). What a gain, observer or controller change
     must keep stable."""
     est = design.estimators[design.observer_kind]
@@ -388,7 +429,7 @@ def loop_stability(
             controller=controller,
             dt=design.dt,
             hands=h,
-            delay_samples=design.delay_s / design.dt,
+            delay_samples=design.rig_delay_s / design.dt,
         )
         verdict = ha.loop_stability(loop, ha.ideal_poles(design.bike, h))
         if worst is None or (worst.stable, -worst.rig_radius) > (

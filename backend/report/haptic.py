@@ -44,11 +44,18 @@ GAIN_BOUND_DB = 1.0
 PHASE_BOUND_DEG = 10.0
 
 
+def with_controller(settings: Settings, **tuning: float) -> Settings:
+    """``settings`` with ``[controller]`` values replaced (e.g. ``**ROBUST_TUNING``)."""
+    return settings.model_copy(update={"controller": settings.controller.model_copy(update=tuning)})
+
+
 def loop_blocks(
     settings: Settings, kind: str, speed_m_s: float, designed_delay_s: float = 0.0
 ) -> LoopBlocks:
     """The console's blocks for ``kind`` at ``speed_m_s``, designed for the nominal plant
-    measured ``designed_delay_s`` late (as the console designs them for an identified delay)."""
+    measured ``designed_delay_s`` late (as the console designs them for an identified delay)
+    plus the settings' ``[controller] delay_margin_s``."""
+    designed_delay_s += settings.controller.delay_margin_s
     sim = default_sim_params()
     plant = sim.plant
     dt = 1.0 / settings.loop.rate_hz

@@ -21,6 +21,8 @@ const CONTROLLER_FIELDS = [
   { name: "tracking_time_constant_s", label: "T_e (tracking)", unit: "s" },
   { name: "dob_bandwidth_hz", label: "DOB bandwidth", unit: "Hz" },
   { name: "dob_order", label: "DOB order", kind: "select", options: ["2", "1"] },
+  { name: "velocity_feedback", label: "κ (velocity feedback)", unit: "" },
+  { name: "delay_margin_s", label: "delay margin", unit: "s" },
   { name: "output_limit_v", label: "output limit", unit: "V" },
 ];
 const TRANSPARENCY_POLL_MS = 1000;
@@ -38,7 +40,9 @@ export class GainsPanel {
     const cform = el("form", { id: "controller-form", novalidate: true });
     this.cinputs = buildFields(cform, "controller", CONTROLLER_FIELDS);
     this.capply = el("button", { type: "submit", id: "controller-apply", text: "Apply controller" });
-    cform.append(this.capply);
+    // a named tuning fills the form; Apply sends it (checked like any change)
+    this.tunings = el("span", { id: "controller-tunings" });
+    cform.append(this.tunings, this.capply);
     this.figure = el("p", { id: "controller-transparency", class: "figure", text: "—" });
     this.cpoles = el("p", { id: "controller-loop", class: "poles" });
     root.append(
@@ -77,12 +81,28 @@ export class GainsPanel {
     const res = await get("/api/controller");
     if (!res.ok) return res;
     if (fillForm) fill(this.cinputs, { ...res.data, dob_order: String(res.data.dob_order) }, 6);
+    if (fillForm && !this.tunings.childElementCount) this.showTunings(res.data.tunings || {});
     this.figure.textContent = transparencyText(res.data.transparency);
     this.cpoles.textContent =
       `${res.data.kind}: whole-loop largest |z| ${res.data.loop_radius.toFixed(4)} ` +
       "(beyond the bike's own modes); designed for a measurement " +
-      `${(1e3 * res.data.designed_delay_s).toFixed(1)} ms late`;
+      `${(1e3 * res.data.designed_delay_s).toFixed(1)} ms late` +
+      (res.data.delay_margin_s > 0
+        ? ` (identified ${(1e3 * (res.data.designed_delay_s - res.data.delay_margin_s)).toFixed(1)}` +
+          ` ms + margin ${(1e3 * res.data.delay_margin_s).toFixed(1)} ms)`
+        : "");
     return res;
+  }
+
+  showTunings(tunings) {
+    const buttons = Object.entries(tunings).map(([name, values]) => {
+      const b = el("button", { type: "button", id: `controller-tuning-${name}`, text: `${name} tuning` });
+      b.addEventListener("click", () =>
+        fill(this.cinputs, { ...values, kind: "transparent", dob_order: String(values.dob_order) }, 6),
+      );
+      return b;
+    });
+    this.tunings.replaceChildren(...buttons);
   }
 
   async submitController() {

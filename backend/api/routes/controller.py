@@ -13,6 +13,7 @@ from backend.api import schemas as sc
 from backend.api.deps import AUTH, ConsoleDep
 from backend.api.views import poles_list
 from backend.console import Console
+from backend.control.blocks import TUNINGS
 from core.controllers import CONTROLLERS
 
 router = APIRouter(tags=["control"])
@@ -48,16 +49,24 @@ class ControllerView(sc.View):
     )
     command_smoothing: float = Field(0.0, description="α: u_k = α u_{k−1} + (1 − α) u_inversion")
     stiffness_v_per_rad: float = Field(description="transparency: feedback on δ − θ_h")
+    delay_margin_s: float = Field(
+        description="designed in beyond the identified delay: for a command path up to a "
+        "sample later than identified (docs/haptic.md) [s]"
+    )
     designed_delay_s: float = Field(
         description="the command→measurement delay designed into the controller and the "
-        "torque estimators: the applied parameters' identified delay_s [s]"
+        "torque estimators: the applied parameters' identified delay_s + delay_margin_s [s]"
     )
     closed_loop_poles: list[sc.Pole] = Field(
         description="the whole loop: controller, torque estimator, bike (nominal plant, "
-        "measured designed_delay_s late)"
+        "measured as late as identified: designed_delay_s − delay_margin_s)"
     )
     loop_radius: float = Field(description="largest |z| beyond the bike's own modes")
     transparency: Transparency
+    tunings: dict[str, dict[str, float]] = Field(
+        description="named transparency tunings (PUT any of them as the body): 'shipped', and "
+        "'robust' to a rig up to one sample later than identified (docs/haptic.md)"
+    )
 
 
 class ControllerUpdate(sc.Body):
@@ -78,6 +87,13 @@ class ControllerUpdate(sc.Body):
     )
     command_smoothing: float | None = Field(
         None, ge=0.0, lt=1.0, allow_inf_nan=False, description="α: command low-pass"
+    )
+    delay_margin_s: float | None = Field(
+        None,
+        ge=0.0,
+        le=0.05,
+        allow_inf_nan=False,
+        description="delay designed in beyond the identified one (redesigns the estimators)",
     )
 
 
@@ -116,10 +132,12 @@ def controller_dict(console: Console) -> dict[str, Any]:
         ],
         **console.transparency_gains.as_dict(),
         "stiffness_v_per_rad": design.bank.transparency.stiffness_v_per_rad,
+        "delay_margin_s": design.delay_margin_s,
         "designed_delay_s": design.delay_s,
         "closed_loop_poles": poles_list(list(verdict.poles)),
         "loop_radius": verdict.rig_radius,
         "transparency": transparency_figure(console).model_dump(),
+        "tunings": TUNINGS,
     }
 
 
