@@ -35,6 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from backend.control.blocks import ROBUST_TUNING, SHIPPED_TUNING
 from backend.report import haptic as hs
 from backend.settings import Settings, load_settings
 from core import haptic_analysis as ha
@@ -201,6 +202,108 @@ def delay_rows(settings: Settings) -> list[str]:
 
 KINDS_DELAY = ("transparent", "paper")
 
+# An unknown extra sample: the rig later than identified by this much, the blocks not told
+UNKNOWN_LATE_MS = (0.0, 2.5, 5.0, 7.5, 10.0, 12.0)
+
+
+def tunings(settings: Settings) -> list[tuple[str, Settings]]:
+    """The shipped tuning, the robust one, and the robust one without its margin."""
+    out = []
+    for name, tuning in (
+        ("shipped", SHIPPED_TUNING),
+        ("robust", ROBUST_TUNING),
+        ("robust, margin 0", {**ROBUST_TUNING, "delay_margin_s": 0.0}),
+    ):
+        out.append((name, hs.with_controller(settings, **tuning)))
+    return out
+
+
+def bounded_step(r: hs.StepResult) -> bool:
+    tail = r.trace.time_s > r.trace.time_s[-1] - 1.0
+    spread = float(np.ptp((r.trace.steer_ref_rad - r.trace.steer_angle_rad)[tail]))
+    return r.stable and spread < 0.010
+
+
+def unknown_delay_rows(settings: Settings) -> list[str]:
+    """Per tuning and per delay the rig has beyond the identified one (the blocks designed
+    for the identified one + the tuning's margin): pole grid (648 points), the nonlinear
+    step at 20 and 8 m/s (τ̂ feeds the bike; the worst peak with the bike driven by the true
+    torque too), bandwidth of the linear loop."""
+    lines = []
+    f_hz = np.linspace(0.05, 6.0, 300)
+    dt = 1.0 / settings.loop.rate_hz
+    for name, tuned in tunings(settings):
+        for late_ms in UNKNOWN_LATE_MS:
+            late = 1e-3 * late_ms
+            grid = hs.robustness_grid(tuned, "transparent", SPEEDS, delays=(late / dt,))
+            bad = sum(not p.stability.stable for p in grid)
+            worst = max(p.stability.rig_radius for p in grid)
+            cells, true_peaks = [], []
+            for speed in SPEEDS:
+                rig = hs.perturbed_rig(latency_s=late)
+                r = hs.step_case(tuned, "transparent", speed, rig=rig)
+                t = hs.step_case(tuned, "transparent", speed, rig=rig, bike_from_true_torque=True)
+                true_peaks.append(t.peak_rad)
+                cells.append(f"{verdict(bounded_step(r))}: {pct(r.rms_share)}, {mrad(r.peak_rad)}")
+            bws = []
+            for speed in SPEEDS:
+                loop, _ = hs.linear_loop(tuned, "transparent", speed, delay_samples=late / dt)
+                bws.append(hs.bandwidth_hz(f_hz, ha.frequency_response(loop, f_hz)))
+            lines.append(
+                f"| {name} | {late_ms:g} | {bad} ({worst:.4f}) | {cells[0]} | {cells[1]} | "
+                f"{mrad(max(true_peaks))} | {bws[0]:.2f} / {bws[1]:.2f} |"
+            )
+    return lines
+
+
+def robust_step_rows(settings: Settings) -> list[str]:
+    """The shipped and the robust tuning's steps (20 m/s, τ̂ feeds the bike) with J_eq,
+    β'_eq, β_s ±30 % (the 8 corners) and the hands of the step table, the rig as late as
+    identified and one sample later: how many cases are bounded and within 2x, the worst RMS
+    and peak."""
+    cases: list[tuple[str, dict[str, Any]]] = []
+    corners = list(itertools.product((0.7, 1.3), (0.7, 1.3), (0.7, 1.3)))
+    hands = ((500.0, 0.0, 0.0), (500.0, 10.0, 0.05), (100.0, 5.0, 0.025), (0.0, 10.0, 0.05))
+    hands += ((0.0, 0.0, 0.05),)
+    lines = []
+    for (name, tuned), late_ms in itertools.product(tunings(settings)[:2], (0.0, 10.0)):
+        late = 1e-3 * late_ms
+        cases = [
+            (
+                f"J×{fj:g} β'×{fb:g} β_s×{fs:g}",
+                {"rig": hs.perturbed_rig(fj, fb, fs, latency_s=late)},
+            )
+            for fj, fb, fs in corners
+        ]
+        cases += [
+            (
+                f"hands k={k:g} c={c:g} J={jh:g}",
+                {
+                    "hands": ha.Hands(k, c, jh),
+                    "rig": hs.perturbed_rig(hands=ha.Hands(k, c, jh), latency_s=late),
+                },
+            )
+            for k, c, jh in hands
+        ]
+        for group, members in (
+            ("J, β', β_s ±30 % (8 corners)", cases[:8]),
+            ("hands (5)", cases[8:]),
+        ):
+            results = [(n, hs.step_case(tuned, "transparent", 20.0, **kw)) for n, kw in members]
+            bounded = sum(bounded_step(r) for _, r in results)
+            within = sum(
+                bounded_step(r) and r.rms_share <= 0.10 and r.peak_rad <= 0.010 for _, r in results
+            )
+            worst_rms = max(results, key=lambda nr: nr[1].rms_share)
+            worst_peak = max(results, key=lambda nr: nr[1].peak_rad)
+            lines.append(
+                f"| {name} | {late_ms:g} | {group} | {bounded} | {within} | "
+                f"{pct(worst_rms[1].rms_share)} ({worst_rms[0]}) | "
+                f"{mrad(worst_peak[1].peak_rad)} ({worst_peak[0]}) |"
+            )
+    return lines
+
+
 # the scan of a tuning chosen by the designed delay (docs/haptic.md): fastest first
 SCHEDULE_DELAYS_MS = (0.0, 2.5, 5.0, 7.5, 10.0)
 SCHEDULE_TUNINGS = tuple(itertools.product((11.0, 10.0, 9.0, 8.0), (0.0, 0.0025, 0.005)))
@@ -261,6 +364,10 @@ def main() -> int:
     if "--trade-off-rows" in sys.argv[1:]:  # only the rows of TRADE_OFF[from:], printed
         start = int(sys.argv[sys.argv.index("--trade-off-rows") + 1])
         print("\n".join(trade_off_rows(load_settings(), TRADE_OFF[start:])))
+        return 0
+    if "--unknown-delay" in sys.argv[1:]:  # only the robust tuning's tables, printed
+        print("\n".join(unknown_delay_rows(load_settings())))
+        print("\n".join(robust_step_rows(load_settings())))
         return 0
     if "--delay-schedule" in sys.argv[1:]:
         print(
@@ -467,15 +574,43 @@ def main() -> int:
     ]
     lines += [
         "",
+        "## An unknown extra sample: the robust tuning",
+        "",
+        "The rig measures later than its identified delay and the blocks are not told. The "
+        "robust tuning (`GET /api/controller` `tunings`, docs/haptic.md) designs every block "
+        f"for more than identified: `{ROBUST_TUNING}`. Rows: the tuning and how much later "
+        "than identified the rig measures. Pole grid over the 648 points: unstable (worst "
+        "radius). Steps: nonlinear rig, τ̂ feeds the bike, bounded or not, RMS, peak [mrad] "
+        "(δ − θ_h as the encoder reports it); the worst peak of both speeds with the bike "
+        "driven by the true torque. Bandwidth of the linear loop.",
+        "",
+        "| tuning | rig later by [ms] | unstable of 648 | step 20 m/s | step 8 m/s | "
+        "peak, true τ to the bike | bandwidth 20 / 8 m/s [Hz] |",
+        "|---|---|---|---|---|---|---|",
+        *unknown_delay_rows(settings),
+        "",
+        "Steps at 20 m/s on the perturbed nonlinear rig, as late as identified (0) and one "
+        "sample later (10 ms), nobody told: cases bounded, within 2× the step target (RMS ≤ "
+        "10 %, peak ≤ 10 mrad), the worst.",
+        "",
+        "| tuning | rig later by [ms] | cases | bounded | within 2× | worst RMS | "
+        "worst peak [mrad] |",
+        "|---|---|---|---|---|---|---|",
+        *robust_step_rows(settings),
+    ]
+    lines += [
+        "",
         "## Rest: hands off, 10 s",
         "",
         "| controller | speed | θ_h peak-to-peak [mrad] | (θ_h − δ) p-p [mrad] | < 1 mrad |",
         "|---|---|---|---|---|",
     ]
-    for kind, speed in itertools.product(hs.KINDS, SPEEDS):
-        theta_pp, err_pp = hs.rest_case(settings, kind, speed)
+    rest = [(kind, kind, settings) for kind in hs.KINDS]
+    rest.append(("transparent, robust tuning", "transparent", tunings(settings)[1][1]))
+    for (label, kind, tuned), speed in itertools.product(rest, SPEEDS):
+        theta_pp, err_pp = hs.rest_case(tuned, kind, speed)
         lines.append(
-            f"| {kind} | {speed:g} m/s | {mrad(theta_pp)} | {mrad(err_pp)} | "
+            f"| {label} | {speed:g} m/s | {mrad(theta_pp)} | {mrad(err_pp)} | "
             f"{verdict(theta_pp < 0.001)} |"
         )
     lines += ["", f"Total {time.perf_counter() - t0:.0f} s (wall, shared machine)."]

@@ -179,8 +179,8 @@ class TransparencyController:
     theta_per_volt_ahead : float
         ``b_N = e_θ · Σ_{j<N} Ad^j b_d`` [rad/V].
     deadband_rad : float
-        Commanded one-sample moves smaller than this are dropped (half an encoder count: the
-        encoder cannot see them) [rad].
+        Commanded one-sample moves smaller than this are dropped, and so is this much of the
+        DOB's angle innovation (half an encoder count: the encoder cannot see either) [rad].
     delay_s : float
         ``d``: the command→measurement delay designed in (the identified ``delay_s``); the
         DOB runs on the measurement's clock and a state predictor brings its estimate to the
@@ -423,7 +423,8 @@ def transparency_step(
 
     Notes
     -----
-    ``ẑ_k = z̄ + M (y − C z̄)``, ``z̄ = Ad ẑ_{k−1} + b_d u_{k−1}`` (eq. 18-20, current form);
+    ``ẑ_k = z̄ + M (y − C z̄)``, ``z̄ = Ad ẑ_{k−1} + b_d u_{k−1}`` (eq. 18-20, current form),
+    the angle innovation moved towards 0 by ``deadband_rad`` (0 within it);
     ``u_k = sat([θ* − a_N · ẑ_k] / b_N)`` (horizon ``N``; ``N = 1``: ``a_1`` the θ row of
     ``Ad``, ``b_1 = b_θ``), with ``θ* = δ_{k+N|k} − λ^N (δ_k − θ̂_k)`` moved towards ``θ̂_k``
     by ``deadband_rad`` (0 within it); ``δ_{k+N|k} = δ_k + N (δ_{k+1|k} − δ_k)`` (exact for
@@ -434,7 +435,15 @@ def transparency_step(
     m = c.delay_samples
     history = (float(voltage_prev_v), *s.voltages_v)  # u_{k−1}, u_{k−2}, …, u_{k−m−2}
     z_bar = c.Ad @ s.z_hat + c.voltage_early * history[m + 1] + c.voltage_late * history[m]
-    z_hat = z_bar + c.gain @ (np.array([angle_rad, current_a]) - c.C @ z_bar)
+    # An angle innovation within half an encoder count carries no information (the encoder
+    # cannot tell): learning from it lets the disturbance estimate random-walk while static
+    # friction holds the bar (any d̂ then balances), which a late measurement's predictor
+    # excites into a hands-off limit cycle (5-26 mrad with a delay designed in). Only the part
+    # beyond the count's half is innovation (a set-membership update of a quantized angle).
+    innovation = np.array([angle_rad, current_a]) - c.C @ z_bar
+    r = float(innovation[0])
+    innovation[0] = math.copysign(max(abs(r) - c.deadband_rad, 0.0), r)
+    z_hat = z_bar + c.gain @ innovation
     # the measurement's time t_k − d → the tick t_k, with the voltages applied since (exact)
     z_now = c.predict_state @ z_hat + c.predict_voltages @ np.array(history[: m + 1])
     N = c.horizon_samples

@@ -82,3 +82,28 @@ def test_the_robust_tuning_keeps_the_step_within_twice_the_target(speed_m_s, lat
     assert step.stable
     assert step.rms_share <= 2 * STEP_RMS_TARGET
     assert step.peak_rad <= 2 * STEP_PEAK_TARGET_RAD
+
+
+@pytest.mark.parametrize("speed_m_s", [20.0, 8.0])
+@pytest.mark.parametrize(
+    "tuning, designed_s, late_s",
+    [
+        ("shipped", 0.0025, 0.0),
+        ("shipped", ONE_SAMPLE_S, 0.0),
+        ("robust", 0.0, 0.0),
+        ("robust", 0.0, ONE_SAMPLE_S),
+    ],
+)
+def test_the_bar_at_rest_stays_still_with_a_late_measurement(speed_m_s, tuning, designed_s, late_s):
+    """Hands off, nonlinear rig (static friction, encoder counts, current noise): θ_h
+    oscillates < 1 mrad (the issue's rest target) with a delay designed in, and with the
+    robust tuning on a rig as late as identified or a sample later. Before the DOB ignored
+    innovations within half a count, the disturbance estimate random-walked while friction
+    held the bar and this was a 5-26 mrad limit cycle."""
+    settings = load_settings(controller={"kind": "transparent"})
+    if tuning == "robust":
+        settings = robust_settings()
+    theta_pp, _ = hs.rest_case(
+        settings, "transparent", speed_m_s, designed_delay_s=designed_s, late_s=late_s
+    )
+    assert theta_pp < 0.001

@@ -370,12 +370,25 @@ def robustness_grid(
     return out
 
 
-def rest_case(settings: Settings, kind: str, speed_m_s: float, duration_s: float = 10.0):
-    """Hands off, bar still: peak-to-peak of θ_h (and of θ_h − δ) after the first second."""
+def rest_case(
+    settings: Settings,
+    kind: str,
+    speed_m_s: float,
+    duration_s: float = 10.0,
+    *,
+    designed_delay_s: float = 0.0,
+    late_s: float = 0.0,
+) -> tuple[float, float]:
+    """Hands off, bar still: peak-to-peak of θ_h (and of θ_h − δ) after the first second.
+    The rig measures ``designed_delay_s`` late (the blocks know it) plus ``late_s`` (not)."""
     dt = 1.0 / settings.loop.rate_hz
-    blocks = loop_blocks(settings, kind, speed_m_s)
+    blocks = loop_blocks(settings, kind, speed_m_s, designed_delay_s)
     trace = simulate_loop(
-        perturbed_rig(), blocks, RiderProfile("hands_off"), round(duration_s / dt), dt
+        perturbed_rig(latency_s=designed_delay_s + late_s),
+        blocks,
+        RiderProfile("hands_off"),
+        round(duration_s / dt),
+        dt,
     )
     m = trace.time_s > 1.0
     return (
