@@ -256,6 +256,30 @@ def unknown_delay_rows(settings: Settings) -> list[str]:
     return lines
 
 
+def robust_shift_rows(settings: Settings) -> list[str]:
+    """The robust tuning on rigs identified as late (its margin on top of the identified
+    delay): pole grid with the rig as late as identified and 5 or 10 ms later."""
+    tuned = hs.with_controller(settings, **ROBUST_TUNING)
+    dt = 1.0 / settings.loop.rate_hz
+    lines = []
+    for identified_ms in (0.0, 2.5, 5.0):
+        later = (0.0, 5.0, 10.0)
+        grid = hs.robustness_grid(
+            tuned,
+            "transparent",
+            SPEEDS,
+            delays=tuple(1e-3 * ms / dt for ms in later),
+            designed_delay_s=1e-3 * identified_ms,
+        )
+        cells = []
+        for ms in later:
+            pts = [p for p in grid if abs(p.delay_samples - 1e-3 * ms / dt) < 1e-9]
+            bad = sum(not p.stability.stable for p in pts)
+            cells.append(f"{bad} ({max(p.stability.rig_radius for p in pts):.4f})")
+        lines.append(f"| {identified_ms:g} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def robust_step_rows(settings: Settings) -> list[str]:
     """The shipped and the robust tuning's steps (20 m/s, τ̂ feeds the bike) with J_eq,
     β'_eq, β_s ±30 % (the 8 corners) and the hands of the step table, the rig as late as
@@ -368,6 +392,7 @@ def main() -> int:
     if "--unknown-delay" in sys.argv[1:]:  # only the robust tuning's tables, printed
         print("\n".join(unknown_delay_rows(load_settings())))
         print("\n".join(robust_step_rows(load_settings())))
+        print("\n".join(robust_shift_rows(load_settings())))
         return 0
     if "--delay-schedule" in sys.argv[1:]:
         print(
@@ -550,8 +575,9 @@ def main() -> int:
         "",
         "The three rows with κ or α ≠ their defaults are Nelder–Mead minima of the worst |z| "
         "with one extra sample (the first two with f_d ≥ 1 Hz, the third at the 1 Hz bound). "
-        "No design is stable over the whole grid with the extra sample unknown to it (designed "
-        "in: the next table).",
+        "No design of this table (each designed for the identified delay) is stable over the "
+        "whole grid with the extra sample unknown to it; designed in: the next table; a "
+        "design for more than identified: the table \"An unknown extra sample\".",
     ]
     lines += [
         "",
@@ -597,6 +623,14 @@ def main() -> int:
         "worst peak [mrad] |",
         "|---|---|---|---|---|---|---|",
         *robust_step_rows(settings),
+        "",
+        "The robust tuning on a rig identified as late (the margin on top of the identified "
+        "delay; the console checks the loop at the identified delay and refuses what does not "
+        "hold there): unstable of 648 (worst radius).",
+        "",
+        "| identified [ms] | as identified | 5 ms later | 10 ms later |",
+        "|---|---|---|---|",
+        *robust_shift_rows(settings),
     ]
     lines += [
         "",
@@ -605,10 +639,15 @@ def main() -> int:
         "| controller | speed | θ_h peak-to-peak [mrad] | (θ_h − δ) p-p [mrad] | < 1 mrad |",
         "|---|---|---|---|---|",
     ]
-    rest = [(kind, kind, settings) for kind in hs.KINDS]
-    rest.append(("transparent, robust tuning", "transparent", tunings(settings)[1][1]))
-    for (label, kind, tuned), speed in itertools.product(rest, SPEEDS):
-        theta_pp, err_pp = hs.rest_case(tuned, kind, speed)
+    robust = tunings(settings)[1][1]
+    rest = [(kind, kind, settings, 0.0, 0.0) for kind in hs.KINDS]
+    rest += [
+        ("transparent, 10 ms designed in (rig 10 ms late)", "transparent", settings, 0.01, 0.0),
+        ("transparent, robust tuning", "transparent", robust, 0.0, 0.0),
+        ("transparent, robust tuning, rig 10 ms later", "transparent", robust, 0.0, 0.01),
+    ]
+    for (label, kind, tuned, designed, late), speed in itertools.product(rest, SPEEDS):
+        theta_pp, err_pp = hs.rest_case(tuned, kind, speed, designed_delay_s=designed, late_s=late)
         lines.append(
             f"| {label} | {speed:g} m/s | {mrad(theta_pp)} | {mrad(err_pp)} | "
             f"{verdict(theta_pp < 0.001)} |"
