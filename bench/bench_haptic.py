@@ -577,7 +577,7 @@ def main() -> int:
         "with one extra sample (the first two with f_d ≥ 1 Hz, the third at the 1 Hz bound). "
         "No design of this table (each designed for the identified delay) is stable over the "
         "whole grid with the extra sample unknown to it; designed in: the next table; a "
-        "design for more than identified: the table \"An unknown extra sample\".",
+        'design for more than identified: the table "An unknown extra sample".',
     ]
     lines += [
         "",
