@@ -76,8 +76,8 @@ def transparency_share(client: TestClient, c: Console, delay_s: float) -> tuple[
 
 
 def test_the_identified_delay_is_designed_into_the_live_controller(tmp_path):
-    """Live transparency figure for a 1 Hz rider sine: the ideal rig 5.4 %; the rig 10 ms
-    late with its delay designed in 6.8 %, left out 14.2 % (this run's figures)."""
+    """Live transparency figure for a 1 Hz rider sine: the ideal rig 6.0 %; the rig 10 ms
+    late with its delay designed in 8.0 %, left out 15.9 % (this run's figures)."""
     with console_on(tmp_path / "ideal", 0.0) as (client, c):
         ideal, _ = transparency_share(client, c, 0.0)
     with console_on(tmp_path / "late", LATENCY_S) as (client, c):
