@@ -32,6 +32,17 @@ if TYPE_CHECKING:
 MAX_MARGIN_S = 0.05  # a delay margin beyond this is not a rig's unknown latency
 
 
+def check_delay_margin(margin_s: object) -> float:
+    """``margin_s`` as a delay margin [s], or ValueError saying why not."""
+    if (
+        isinstance(margin_s, bool)
+        or not isinstance(margin_s, int | float)
+        or not 0.0 <= margin_s <= MAX_MARGIN_S  # also refuses NaN
+    ):
+        raise ValueError(f"delay_margin_s must be in [0, {MAX_MARGIN_S:g}] s, got {margin_s!r}")
+    return float(margin_s)
+
+
 @dataclass(frozen=True)
 class ObserverConfig:
     kind: str  # one of core.estimators.OBSERVER_KINDS: which estimate feeds the bike
@@ -86,9 +97,7 @@ class ControlDesign:
     delay_margin_s: float = 0.0
 
     def __post_init__(self) -> None:
-        m = self.delay_margin_s
-        if isinstance(m, bool) or not isinstance(m, int | float) or not 0.0 <= m <= MAX_MARGIN_S:
-            raise ValueError(f"delay_margin_s must be in [0, {MAX_MARGIN_S:g}] s, got {m!r}")
+        check_delay_margin(self.delay_margin_s)
         # One source of truth for the PID gains: `replace(design, pid=...)` keeps the bank
         # in step (the console changes gains that way).
         bank = self.controllers
@@ -255,11 +264,9 @@ def build_design(
     """Design every block for ``plant`` at ``dt``; ``coulomb_nm`` ``(f₊, f₋)`` go to the
     estimators (:func:`build_estimators`); the estimators and the controllers are designed for
     the identified ``delay_s`` plus ``delay_margin_s`` (all of them: a torque estimator and a
-    controller that assume different delays fight, bench/results/haptic.md). Raises
+    controller that assume different delays fight, docs/haptic.md design item 4). Raises
     ValueError on an impossible spec."""
-    if not (math.isfinite(delay_margin_s) and 0.0 <= delay_margin_s <= MAX_MARGIN_S):
-        raise ValueError(f"delay_margin_s must be in [0, {MAX_MARGIN_S:g}] s, got {delay_margin_s}")
-    designed_s = delay_s + delay_margin_s
+    designed_s = delay_s + check_delay_margin(delay_margin_s)
     if observer.kind not in OBSERVER_KINDS:
         raise ValueError(
             f"unknown observer kind {observer.kind!r}; known: {', '.join(OBSERVER_KINDS)}"
