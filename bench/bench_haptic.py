@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend.control.blocks import ROBUST_TUNING, SHIPPED_TUNING
+from backend.control.blocks import FAST_TUNING, ROBUST_TUNING, SHIPPED_TUNING
 from backend.report import haptic as hs
 from backend.settings import Settings, load_settings
 from core import haptic_analysis as ha
@@ -207,12 +207,13 @@ UNKNOWN_LATE_MS = (0.0, 2.5, 5.0, 7.5, 10.0, 12.0)
 
 
 def tunings(settings: Settings) -> list[tuple[str, Settings]]:
-    """The shipped tuning, the robust one, and the robust one without its margin."""
+    """The shipped tuning, the robust one, the robust one without its margin, the fast one."""
     out = []
     for name, tuning in (
         ("shipped", SHIPPED_TUNING),
         ("robust", ROBUST_TUNING),
         ("robust, margin 0", {**ROBUST_TUNING, "delay_margin_s": 0.0}),
+        ("fast", FAST_TUNING),
     ):
         out.append((name, hs.with_controller(settings, **tuning)))
     return out
@@ -281,7 +282,7 @@ def robust_shift_rows(settings: Settings) -> list[str]:
 
 
 def robust_step_rows(settings: Settings) -> list[str]:
-    """The shipped and the robust tuning's steps (20 m/s, τ̂ feeds the bike) with J_eq,
+    """The shipped, robust and fast tunings' steps (20 m/s, τ̂ feeds the bike) with J_eq,
     β'_eq, β_s ±30 % (the 8 corners) and the hands of the step table, the rig as late as
     identified and one sample later: how many cases are bounded and within 2x, the worst RMS
     and peak."""
@@ -290,7 +291,8 @@ def robust_step_rows(settings: Settings) -> list[str]:
     hands = ((500.0, 0.0, 0.0), (500.0, 10.0, 0.05), (100.0, 5.0, 0.025), (0.0, 10.0, 0.05))
     hands += ((0.0, 0.0, 0.05),)
     lines = []
-    for (name, tuned), late_ms in itertools.product(tunings(settings)[:2], (0.0, 10.0)):
+    named = [t for t in tunings(settings) if t[0] in ("shipped", "robust", "fast")]
+    for (name, tuned), late_ms in itertools.product(named, (0.0, 10.0)):
         late = 1e-3 * late_ms
         cases = [
             (
@@ -639,12 +641,13 @@ def main() -> int:
         "| controller | speed | θ_h peak-to-peak [mrad] | (θ_h − δ) p-p [mrad] | < 1 mrad |",
         "|---|---|---|---|---|",
     ]
-    robust = tunings(settings)[1][1]
+    robust, fast = tunings(settings)[1][1], tunings(settings)[3][1]
     rest = [(kind, kind, settings, 0.0, 0.0) for kind in hs.KINDS]
     rest += [
         ("transparent, 10 ms designed in (rig 10 ms late)", "transparent", settings, 0.01, 0.0),
         ("transparent, robust tuning", "transparent", robust, 0.0, 0.0),
         ("transparent, robust tuning, rig 10 ms later", "transparent", robust, 0.0, 0.01),
+        ("transparent, fast tuning", "transparent", fast, 0.0, 0.0),
     ]
     for (label, kind, tuned, designed, late), speed in itertools.product(rest, SPEEDS):
         theta_pp, err_pp = hs.rest_case(tuned, kind, speed, designed_delay_s=designed, late_s=late)

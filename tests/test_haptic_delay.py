@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from backend.control.blocks import ROBUST_TUNING
+from backend.control.blocks import FAST_TUNING, ROBUST_TUNING
 from backend.report import haptic as hs
 from backend.settings import load_settings
 
@@ -107,3 +107,19 @@ def test_the_bar_at_rest_stays_still_with_a_late_measurement(speed_m_s, tuning, 
         settings, "transparent", speed_m_s, designed_delay_s=designed_s, late_s=late_s
     )
     assert theta_pp < 0.001
+
+
+@pytest.mark.parametrize("speed_m_s", [20.0, 8.0])
+def test_the_fast_tuning_meets_the_nominal_step_and_frequency_targets(speed_m_s):
+    """The "fast" named tuning on the rig with the shipped constants: the 10 N m step within
+    the issue's target (RMS ≤ 5 %, peak ≤ 5 mrad, τ̂ or the true torque to the bike) and
+    θ_h/δ within ±1 dB / ±10° to 3 Hz; the price, one sample late nobody told, is the grid."""
+    import numpy as np
+
+    settings = hs.with_controller(load_settings(controller={"kind": "transparent"}), **FAST_TUNING)
+    for truth in (False, True):
+        step = hs.step_case(settings, "transparent", speed_m_s, bike_from_true_torque=truth)
+        assert step.stable
+        assert step.rms_share <= STEP_RMS_TARGET and step.peak_rad <= STEP_PEAK_TARGET_RAD
+    f_hz = np.linspace(0.05, 6.0, 300)
+    assert hs.bandwidth_hz(f_hz, hs.bode(settings, "transparent", speed_m_s, f_hz)) >= 3.0

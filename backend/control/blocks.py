@@ -136,12 +136,20 @@ class ControlDesign:
 
 
 # Named tunings of the transparency controller, as [controller] settings (GET /api/controller
-# ``tunings``; docs/haptic.md). "robust": every block designed for 9 ms more than identified,
-# f_d 8.2 Hz, T_e 9 ms, κ 0.9: stable over the 648-point grid with the rig up to one sample
-# (10 ms) later than identified, at the cost of bandwidth (bench/results/haptic.md).
+# ``tunings``; docs/haptic.md, bench/results/haptic.md). Each meets targets of issue 12 the
+# others miss; none meets all. "shipped": the default, holds the grid with the identified
+# delay designed in. "fast": T_e 0, f_d 11 Hz: every nominal step and frequency target
+# (peak ≤ 5 mrad, ±1 dB / ±10° to 3 Hz), but fragile to delay. "robust": every block designed
+# for 9 ms more than identified, f_d 8.2 Hz, T_e 9 ms, κ 0.9: stable over the grid with the
+# rig up to one sample (10 ms) later than identified, at a cost in bandwidth.
 SHIPPED_TUNING: dict[str, float] = {
     **tr.default_transparency_gains().as_dict(),
     "delay_margin_s": 0.0,
+}
+FAST_TUNING: dict[str, float] = {
+    **SHIPPED_TUNING,
+    "tracking_time_constant_s": 0.0,
+    "dob_bandwidth_hz": 11.0,
 }
 ROBUST_TUNING: dict[str, float] = {
     **SHIPPED_TUNING,
@@ -150,7 +158,11 @@ ROBUST_TUNING: dict[str, float] = {
     "velocity_feedback": 0.9,
     "delay_margin_s": 0.009,
 }
-TUNINGS: dict[str, dict[str, float]] = {"shipped": SHIPPED_TUNING, "robust": ROBUST_TUNING}
+TUNINGS: dict[str, dict[str, float]] = {
+    "shipped": SHIPPED_TUNING,
+    "fast": FAST_TUNING,
+    "robust": ROBUST_TUNING,
+}
 
 
 def controller_from_settings(settings: Any) -> tuple[str, tr.TransparencyGains]:

@@ -64,8 +64,9 @@ class ControllerView(sc.View):
     loop_radius: float = Field(description="largest |z| beyond the bike's own modes")
     transparency: Transparency
     tunings: dict[str, dict[str, float]] = Field(
-        description="named transparency tunings (PUT any of them as the body): 'shipped', and "
-        "'robust' to a rig up to one sample later than identified (docs/haptic.md)"
+        description="named transparency tunings (PUT any of them as the body): 'shipped', "
+        "'fast' (the nominal step and frequency targets, fragile to delay) and 'robust' (a rig "
+        "up to one sample later than identified, less bandwidth); docs/haptic.md"
     )
 
 
