@@ -157,16 +157,18 @@ def test_report_numbers_agree_with_independent_computations(generated):
     poles = pid.closed_loop_poles(plant, gains, 1.0 / settings.loop.rate_hz)
     assert _number(_row(report, "1 sample")[2]) == pytest.approx(max(abs(poles)), abs=5e-5)
     # the robustness grid's corners: one sample unknown to the transparent loop loses some,
-    # one sample designed in none (the whole grid: tests/test_haptic_delay.py)
+    # one sample designed in none, nor one unknown to the robust tuning (the whole grid:
+    # tests/test_haptic_delay.py)
     grid = report[report.index("Robustness grid (poles of the whole loop)") :]
     rows = {
         tuple(c.strip() for c in line.strip().strip("|").split("|")[:2]): line
-        for line in grid.splitlines()[:12]
+        for line in grid.splitlines()[:16]
         if line.startswith("| transparent")
     }
     assert "| 0/64 |" in rows[("transparent", "extra delay 0")]
     assert "| 0/64 |" not in rows[("transparent", "extra delay 1")]
     assert "| 0/64 |" in rows[("transparent", "10 ms designed in")]
+    assert "| 0/64 |" in rows[("transparent", "robust tuning, extra delay 1")]  # unknown to it
     # the three estimators, each with finite figures
     for name in st.ESTIMATORS:
         cells = _row(report, name)

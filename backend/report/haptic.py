@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from backend.control.blocks import controller_from_settings, estimators_from_settings
+from backend.control.blocks import TUNINGS, controller_from_settings, estimators_from_settings
 from backend.rig.sim_drive import default_sim_params
 from backend.rigfile import load_handlebar_toml
 from backend.settings import Settings
@@ -317,14 +317,16 @@ class GridPoint:
     delay_samples: float  # extra, on top of the designed-in delay (negative: less late)
     stability: ha.LoopStability
     designed_delay_s: float = 0.0  # the delay the blocks were designed for (the rig has it)
+    tuning: str = ""  # a named tuning (backend.control.blocks.TUNINGS), "" for the settings'
 
     @property
     def case(self) -> str:
         """The delay case in words (the report's rows and legend)."""
+        named = f"{self.tuning} tuning, " if self.tuning else ""
         if self.designed_delay_s > 0.0:
             extra = f" + {self.delay_samples:g} unknown" if self.delay_samples else ""
-            return f"{1e3 * self.designed_delay_s:g} ms designed in{extra}"
-        return f"extra delay {self.delay_samples:g}"
+            return f"{named}{1e3 * self.designed_delay_s:g} ms designed in{extra}"
+        return f"{named}extra delay {self.delay_samples:g}"
 
 
 def robustness_grid(
@@ -338,6 +340,7 @@ def robustness_grid(
     factors: tuple[float, ...] = PARAM_FACTORS,
     delays: tuple[float, ...] = (0, 1),
     designed_delay_s: float = 0.0,
+    tuning: str = "",
 ) -> list[GridPoint]:
     """Poles over J_eq, β'_eq ±30 %, hands (k, c, J_hand) and ``delays`` extra samples of
     measurement delay (β_s is nonlinear: the nonlinear step cases cover it), the blocks
@@ -365,7 +368,9 @@ def robustness_grid(
             designed_delay_s=designed_delay_s,
         )
         out.append(
-            GridPoint(speed, fj, fb, hands, d, ha.loop_stability(loop, ideal), designed_delay_s)
+            GridPoint(
+                speed, fj, fb, hands, d, ha.loop_stability(loop, ideal), designed_delay_s, tuning
+            )
         )
     return out
 
@@ -429,13 +434,14 @@ def haptic_study(settings: Settings, speeds: tuple[float, ...] = (20.0, 8.0)) ->
         sine_hz=SINE_FREQUENCIES_HZ,
         sines=sines,
         # the grid's corners (the bench runs the whole grid: bench/results/haptic.md): no
-        # extra delay, one extra sample unknown to the blocks, one sample designed in
+        # extra delay, one extra sample unknown to the blocks, one sample designed in, and
+        # for the transparent loop the robust tuning with the sample unknown
         grid={
             k: [
                 point
-                for designed, delays in ((0.0, (0, 1)), (1.0 / settings.loop.rate_hz, (0,)))
+                for tuning, designed, delays in cases
                 for point in robustness_grid(
-                    settings,
+                    with_controller(settings, **TUNINGS[tuning]) if tuning else settings,
                     k,
                     speeds,
                     stiffness=(0.0, 500.0),
@@ -444,8 +450,18 @@ def haptic_study(settings: Settings, speeds: tuple[float, ...] = (20.0, 8.0)) ->
                     factors=(0.7, 1.3),
                     delays=delays,
                     designed_delay_s=designed,
+                    tuning=tuning,
                 )
             ]
             for k in KINDS
+            for cases in [_grid_cases(settings, k)]
         },
     )
+
+
+def _grid_cases(settings: Settings, kind: str) -> list[tuple[str, float, tuple[float, ...]]]:
+    """(named tuning, designed delay, extra delays) of the report's robustness grid."""
+    cases = [("", 0.0, (0.0, 1.0)), ("", 1.0 / settings.loop.rate_hz, (0.0,))]
+    if kind == "transparent":
+        cases.append(("robust", 0.0, (1.0,)))
+    return cases

@@ -164,8 +164,9 @@ def captions(d: st.ReportData) -> dict[str, tuple[str, str]]:
             "for J_eq and β'_eq × 0.7 or 1.3, hands 0 or 500 N m/rad, 0 or 10 N m s/rad, 0 or "
             "0.05 kg m² (the grid's corners; bench/results/haptic.md has the whole grid), at "
             "20 and 8 m/s, without (o) and with (x) one extra sample of measurement delay "
-            "that the blocks do not know of, and (+) with that sample designed into the "
-            "estimator and the controller (the identified delay_s; docs/haptic.md).",
+            "that the blocks do not know of, (+) with that sample designed into the "
+            "estimator and the controller (the identified delay_s), and (^, transparent) the "
+            "robust named tuning with the sample unknown (docs/haptic.md).",
         ),
         "fig12_blocked_angle.png": (
             "Fig. 12 — estimated vs measured handlebar angle",
