@@ -8,12 +8,19 @@ fixture of ``tests/conftest.py`` builds these consoles and stops them after the 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from fastapi.testclient import TestClient
+
+from backend.api import create_app
 from backend.console import Console
 from backend.control.telemetry import TelemetrySample
+from backend.rig.simulated import SimulatedRig
 from backend.settings import load_settings
+from core.rig_sim import RigSimParams
 
 # Lockstep has no host stalls, so the simulated rig can carry the real rig's 3-period watchdogs:
 # tests of the stale/watchdog paths then trip on the same periods a CAN rig would.
@@ -23,13 +30,37 @@ REAL_RIG_WATCHDOGS: dict[str, object] = {
 }
 
 
-def lockstep_console(data_dir: Path, *, real_watchdogs: bool = False, **sections: Any) -> Console:
+def lockstep_console(
+    data_dir: Path,
+    *,
+    real_watchdogs: bool = False,
+    rig_params: RigSimParams | None = None,
+    **sections: Any,
+) -> Console:
     """A console on the lockstep simulated rig; ``sections`` override config sections
-    (``bike={"speed_m_s": 8.0}``), ``real_watchdogs`` adds :data:`REAL_RIG_WATCHDOGS`."""
+    (``bike={"speed_m_s": 8.0}``), ``real_watchdogs`` adds :data:`REAL_RIG_WATCHDOGS`,
+    ``rig_params`` replaces the simulated rig's own (an imperfect or perturbed rig)."""
     if real_watchdogs:
         sections["rig"] = {**REAL_RIG_WATCHDOGS, **sections.get("rig", {})}
     paths = {"data_dir": data_dir, **sections.pop("paths", {})}
-    return Console(load_settings(paths=paths, **sections), lockstep=True, with_viewer=False)
+    rig = None if rig_params is None else SimulatedRig(rig_params, lockstep=True)
+    return Console(
+        load_settings(paths=paths, **sections), rig=rig, lockstep=True, with_viewer=False
+    )
+
+
+@contextmanager
+def lockstep_api(console: Console, token: str) -> Iterator[TestClient]:
+    """The console's API as a client that carries ``token``; the console is stopped after.
+    Ten periods are run first, so that there is a measurement."""
+    app = create_app(console, manage_lifecycle=False)
+    with TestClient(app, base_url="http://127.0.0.1") as client:
+        client.headers["Authorization"] = f"Bearer {token}"
+        try:
+            run_ticks(console, 10)
+            yield client
+        finally:
+            console.stop()
 
 
 def run_ticks(console: Console, n: int, *, operator: bool = True) -> list[TelemetrySample]:

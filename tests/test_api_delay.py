@@ -12,12 +12,11 @@ from dataclasses import replace
 
 import pytest
 from fastapi.testclient import TestClient
+from lockstep import lockstep_api, lockstep_console
+from lockstep import run_ticks as ticks
 
-from backend.api import create_app
 from backend.console import Console
 from backend.rig.sim_drive import default_sim_params
-from backend.rig.simulated import SimulatedRig
-from backend.settings import load_settings
 from core.rig_sim import RigImperfections
 
 TOKEN = "t0ken-for-tests"
@@ -25,30 +24,15 @@ LATENCY_S = 0.010
 RIDER = {"profile": "sine", "torque_nm": 5.0, "frequency_hz": 1.0, "start_s": 0.0}
 
 
-def ticks(c: Console, n: int) -> None:
-    for _ in range(n):
-        c.heartbeat("test")
-        c.rig.advance()
-        c.runtime.tick()
-
-
 @contextmanager
 def console_on(tmp_path, latency_s: float):
     """The console on the simulated rig measuring ``latency_s`` late, with its API."""
-    settings = load_settings(paths={"data_dir": tmp_path}, server={"token": TOKEN})
     params = replace(
         default_sim_params(), imperfections=RigImperfections(measurement_latency_s=latency_s)
     )
-    console = Console(
-        settings, rig=SimulatedRig(params, lockstep=True), lockstep=True, with_viewer=False
-    )
-    with TestClient(create_app(console, manage_lifecycle=False), base_url="http://127.0.0.1") as c:
-        c.headers["Authorization"] = f"Bearer {TOKEN}"
-        try:
-            ticks(console, 10)
-            yield c, console
-        finally:
-            console.stop()
+    console = lockstep_console(tmp_path, rig_params=params, server={"token": TOKEN})
+    with lockstep_api(console, TOKEN) as client:
+        yield client, console
 
 
 def transparency_share(client: TestClient, c: Console, delay_s: float) -> tuple[float, dict]:

@@ -13,13 +13,12 @@ from contextlib import contextmanager
 
 import pytest
 from fastapi.testclient import TestClient
+from lockstep import lockstep_api, lockstep_console
+from lockstep import run_ticks as ticks
 
-from backend.api import create_app
 from backend.console import Console, ConsoleError
 from backend.control.blocks import ROBUST_TUNING
 from backend.report.haptic import perturbed_rig
-from backend.rig.simulated import SimulatedRig
-from backend.settings import load_settings
 from core import haptic_analysis as ha
 
 TOKEN = "t0ken-for-tests"
@@ -27,28 +26,13 @@ RIDER = {"profile": "sine", "torque_nm": 5.0, "frequency_hz": 1.0, "start_s": 0.
 LATE_RIG = perturbed_rig(factor_beta=0.7, hands=ha.Hands(0.0, 0.0, 0.05), latency_s=0.010)
 
 
-def ticks(c: Console, n: int) -> None:
-    for _ in range(n):
-        c.heartbeat("test")
-        c.rig.advance()
-        c.runtime.tick()
-
-
 @contextmanager
 def console_on(tmp_path, **settings_overrides):
-    settings = load_settings(
-        paths={"data_dir": tmp_path}, server={"token": TOKEN}, **settings_overrides
+    console = lockstep_console(
+        tmp_path, rig_params=LATE_RIG, server={"token": TOKEN}, **settings_overrides
     )
-    console = Console(
-        settings, rig=SimulatedRig(LATE_RIG, lockstep=True), lockstep=True, with_viewer=False
-    )
-    with TestClient(create_app(console, manage_lifecycle=False), base_url="http://127.0.0.1") as c:
-        c.headers["Authorization"] = f"Bearer {TOKEN}"
-        try:
-            ticks(console, 10)
-            yield c, console
-        finally:
-            console.stop()
+    with lockstep_api(console, TOKEN) as client:
+        yield client, console
 
 
 def ride(client: TestClient, c: Console, seconds: float) -> str:
