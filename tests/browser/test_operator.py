@@ -58,19 +58,26 @@ def test_events_are_markers_with_their_text(page: Page, api: httpx.Client) -> No
     page.click("#arm")
     expect(page.locator("#mode")).to_have_text("RUN", timeout=3000)
     api.put("/api/gains", json={"kp": 95.0})
+    before = api.get("/api/events").json()["head_seq"]
     page.keyboard.press("Escape")
     expect(page.locator("#mode")).to_have_text("ESTOP", timeout=2000)
+    # this test's own e-stop event (the session's server keeps the earlier tests' events: an
+    # older e-stop marker may sit under the reset that followed it)
+    seq = _wait_event(api, "estop", since=before)
+    estop = page.locator(f'#plot-steer .event-estop[data-seq="{seq}"]')
+    expect(estop).to_be_attached(timeout=3000)
     steer_markers = page.locator("#plot-steer .event-marker")
-    for kind in ("arm", "gains", "estop"):
+    for kind in ("arm", "gains"):
         expect(page.locator(f"#plot-steer .event-{kind}").first).to_be_attached(timeout=3000)
     # one marker per event on every chart, at the same x
     n = steer_markers.count()
     assert page.locator("#plot-timing .event-marker").count() == n
-    estop = page.locator("#plot-steer .event-estop").last
     assert "E-STOP" in (estop.get_attribute("data-text") or "")
     api_events = api.get("/api/events").json()["events"]
     assert {"arm", "gains", "estop"} <= {e["kind"] for e in api_events}
     page.click("#pause")  # markers still: the test's pointer finds its target
+    # the chart in the middle of the window, clear of the sticky status bar
+    page.locator("#plot-steer").evaluate("el => el.scrollIntoView({block: 'center'})")
     estop.hover()
     tip = page.locator("#plot-steer .event-tip")
     expect(tip).to_be_visible(timeout=2000)
@@ -151,6 +158,19 @@ def test_recording_opens_in_the_plots_with_a_scrubber(page: Page, api: httpx.Cli
     # and the 3D view is live again: newer samples than any in the recording are drawn
     live = _wait_viewer(api, lambda v: v["replay"] is None and (v["last_seq"] or 0) > rec_end)
     assert live["replay"] is None
+
+
+def _wait_event(api: httpx.Client, kind: str, since: int, timeout_s: float = 3.0) -> int:
+    """The seq of the first ``kind`` event after ``since`` (the log may take it a moment)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        events = api.get("/api/events", params={"since": since}).json()["events"]
+        found = [e["seq"] for e in events if e["kind"] == kind]
+        if found:
+            return int(found[0])
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"no {kind} event after seq {since}: {events}")
+        time.sleep(0.05)
 
 
 def _wait_viewer(
