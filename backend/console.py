@@ -105,7 +105,6 @@ class Console:
         self.vehicle_name = settings.bike.vehicle  # core.vehicle.VEHICLES; PUT /api/vehicle
         self.param_store = ParameterStore(self.data_dir)
         self.controller_kind, self.transparency_gains = controller_from_settings(settings)
-        self.delay_margin_s = settings.controller.delay_margin_s
         self._loop_verdict: tuple[ControlDesign, LoopStability] | None = None
         applied = AppliedSettings(
             gains=pid.PidGains(**settings.pid.model_dump()),
@@ -118,7 +117,11 @@ class Console:
             parameters=self.param_store.load() or table1(),
         )
         design = self._design(
-            applied.parameters, applied.gains, applied.observer, settings.bike.speed_m_s
+            applied.parameters,
+            applied.gains,
+            applied.observer,
+            settings.bike.speed_m_s,
+            delay_margin_s=settings.controller.delay_margin_s,
         )
         self.rig = rig if rig is not None else make_rig(settings, lockstep=lockstep)
         if lockstep and self.rig.stepper is None:
@@ -287,7 +290,7 @@ class Console:
         delay_margin_s: float | None = None,
     ) -> ControlDesign:
         """Every block for ``params`` (the controller's kind, tuning and delay margin: the
-        console's unless given)."""
+        running ones unless given)."""
         return build_design(
             plant=params.plant(self.rig_constants),
             dt=self.dt,
@@ -301,7 +304,9 @@ class Console:
             delay_s=params.delay_s,
             controller_kind=controller_kind or self.controller_kind,
             transparency_gains=transparency_gains or self.transparency_gains,
-            delay_margin_s=self.delay_margin_s if delay_margin_s is None else delay_margin_s,
+            delay_margin_s=(
+                self.runtime.design.delay_margin_s if delay_margin_s is None else delay_margin_s
+            ),
         )
 
     def _run(self, command: cmd.Command) -> Any:
@@ -551,7 +556,6 @@ class Console:
             self.check_loop(design)
             self._apply_design(design)
             self.controller_kind, self.transparency_gains = kind, new_gains
-            self.delay_margin_s = margin
         self.event(
             "controller",
             f"controller {kind}",

@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend.control.blocks import FAST_TUNING, ROBUST_TUNING, SHIPPED_TUNING
+from backend.control.blocks import ROBUST_TUNING, TUNINGS
 from backend.report import haptic as hs
 from backend.settings import Settings, load_settings
 from core import haptic_analysis as ha
@@ -139,9 +139,7 @@ def rate_rows(settings: Settings) -> list[str]:
             cells.append(f"{bad} ({max(p.stability.rig_radius for p in pts):.4f})")
         r0 = hs.step_case(tuned, "transparent", 20.0)
         r1 = hs.step_case(tuned, "transparent", 20.0, delay_samples=1)
-        tail = r1.trace.time_s > r1.trace.time_s[-1] - 1.0
-        spread = float(np.ptp((r1.trace.steer_ref_rad - r1.trace.steer_angle_rad)[tail]))
-        bounded = r1.stable and spread < 0.010
+        bounded = bounded_step(r1)
         bws = [hs.bandwidth_hz(f_hz, hs.bode(tuned, "transparent", v, f_hz)) for v in SPEEDS]
         chatter = float(np.sqrt(np.mean(np.diff(r0.trace.voltage_v) ** 2)))
         lines.append(
@@ -183,9 +181,7 @@ def delay_rows(settings: Settings) -> list[str]:
                     rig=hs.perturbed_rig(latency_s=real),
                     designed_delay_s=designed,
                 )
-                tail = r.trace.time_s > r.trace.time_s[-1] - 1.0
-                spread = float(np.ptp((r.trace.steer_ref_rad - r.trace.steer_angle_rad)[tail]))
-                ok = r.stable and spread < 0.010
+                ok = bounded_step(r)
                 steps.append(f"{verdict(ok)}: {pct(r.rms_share)}, {mrad(r.peak_rad)}")
             bws = []
             for speed in SPEEDS:
@@ -206,20 +202,16 @@ KINDS_DELAY = ("transparent", "paper")
 UNKNOWN_LATE_MS = (0.0, 2.5, 5.0, 7.5, 10.0, 12.0)
 
 
-def tunings(settings: Settings) -> list[tuple[str, Settings]]:
-    """The shipped tuning, the robust one, the robust one without its margin, the fast one."""
-    out = []
-    for name, tuning in (
-        ("shipped", SHIPPED_TUNING),
-        ("robust", ROBUST_TUNING),
-        ("robust, margin 0", {**ROBUST_TUNING, "delay_margin_s": 0.0}),
-        ("fast", FAST_TUNING),
-    ):
-        out.append((name, hs.with_controller(settings, **tuning)))
-    return out
+def tunings(settings: Settings) -> dict[str, Settings]:
+    """The named tunings (TUNINGS) and the robust one without its margin, by name."""
+    named = {**TUNINGS, "robust, margin 0": {**ROBUST_TUNING, "delay_margin_s": 0.0}}
+    order = ("shipped", "robust", "robust, margin 0", "fast")  # the tables' row order
+    return {name: hs.with_controller(settings, **named[name]) for name in order}
 
 
 def bounded_step(r: hs.StepResult) -> bool:
+    """Below the trip angle, and the last second's δ − θ_h spans < 10 mrad (a limit cycle
+    held by the drive's limits is not bounded)."""
     tail = r.trace.time_s > r.trace.time_s[-1] - 1.0
     spread = float(np.ptp((r.trace.steer_ref_rad - r.trace.steer_angle_rad)[tail]))
     return r.stable and spread < 0.010
@@ -233,7 +225,7 @@ def unknown_delay_rows(settings: Settings) -> list[str]:
     lines = []
     f_hz = np.linspace(0.05, 6.0, 300)
     dt = 1.0 / settings.loop.rate_hz
-    for name, tuned in tunings(settings):
+    for name, tuned in tunings(settings).items():
         for late_ms in UNKNOWN_LATE_MS:
             late = 1e-3 * late_ms
             grid = hs.robustness_grid(tuned, "transparent", SPEEDS, delays=(late / dt,))
@@ -291,7 +283,7 @@ def robust_step_rows(settings: Settings) -> list[str]:
     hands = ((500.0, 0.0, 0.0), (500.0, 10.0, 0.05), (100.0, 5.0, 0.025), (0.0, 10.0, 0.05))
     hands += ((0.0, 0.0, 0.05),)
     lines = []
-    named = [t for t in tunings(settings) if t[0] in ("shipped", "robust", "fast")]
+    named = [(n, t) for n, t in tunings(settings).items() if n in ("shipped", "robust", "fast")]
     for (name, tuned), late_ms in itertools.product(named, (0.0, 10.0)):
         late = 1e-3 * late_ms
         cases = [
@@ -482,9 +474,7 @@ def main() -> int:
     for kind in hs.KINDS:
         for name, kw in cases:
             r = hs.step_case(settings, kind, 20.0, **kw)
-            tail = r.trace.time_s > r.trace.time_s[-1] - 1.0
-            spread = float(np.ptp((r.trace.steer_ref_rad - r.trace.steer_angle_rad)[tail]))
-            bounded = r.stable and spread < 0.010
+            bounded = bounded_step(r)
             ok = bounded and r.rms_share <= 0.10 and r.peak_rad <= 0.010
             lines.append(
                 f"| {kind} | {name} | {verdict(bounded)} | {pct(r.rms_share)} | "
@@ -641,7 +631,7 @@ def main() -> int:
         "| controller | speed | θ_h peak-to-peak [mrad] | (θ_h − δ) p-p [mrad] | < 1 mrad |",
         "|---|---|---|---|---|",
     ]
-    robust, fast = tunings(settings)[1][1], tunings(settings)[3][1]
+    robust, fast = tunings(settings)["robust"], tunings(settings)["fast"]
     rest = [(kind, kind, settings, 0.0, 0.0) for kind in hs.KINDS]
     rest += [
         ("transparent, 10 ms designed in (rig 10 ms late)", "transparent", settings, 0.01, 0.0),
