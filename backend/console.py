@@ -27,6 +27,7 @@ from backend.control.blocks import (
     design_bank_like,
     loop_stability,
     observer_poles,
+    with_held_delays,
 )
 from backend.control.events import EventLog
 from backend.control.identification_manager import IdentificationManager
@@ -140,7 +141,7 @@ class Console:
         self.runtime = ControlRuntime(
             settings,
             self.rig,
-            design,
+            with_held_delays(design),
             on_identification_done=self.identification.on_capture,
             operator=self.operator,
             events=self.events,
@@ -448,8 +449,12 @@ class Console:
         with self._settings_lock:
             # the bike is part of the loop: a speed (or vehicle) at which the running
             # controller, estimator and hands would go unstable is refused like a gain change
-            self.check_loop(replace(self.runtime.design, bike=model))
-            self._run(cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model))
+            checked = replace(self.runtime.design, bike=model)
+            self.check_loop(checked)
+            held = with_held_delays(checked).held_late_samples
+            self._run(
+                cmd.SetSpeed(speed_m_s=float(speed_m_s), bike_model=model, held_late_samples=held)
+            )
             changed = name != self.vehicle_name
             self.vehicle_name = name
         if changed:
@@ -569,6 +574,7 @@ class Console:
         """Submit a design with what it was built from (``changes`` to AppliedSettings): the
         loop takes both in one step. Call with the settings lock held."""
         applied = replace(self.runtime.applied, **changes)
+        design = with_held_delays(design)
         self._run(cmd.ApplyDesign(design=design, parameters=applied.parameters, applied=applied))
 
     def set_gains(self, **changes: float) -> pid.PidGains:

@@ -169,6 +169,9 @@ class SafetySettings(_Section):
     steer_velocity_trip_rad_s: float = Field(12.0, gt=0.0)
     arm_blend_s: float = Field(1.0, ge=0.0)
     operator_timeout_s: float = Field(0.5, gt=0.0, le=60.0)
+    # the live check of the identified delay (core/delay_check.py): a rig later or earlier
+    # by a whole sample than the loop holds is a DELAY_MISMATCH fault (docs/haptic.md)
+    delay_check: bool = True
 
     @model_validator(mode="after")
     def _limits(self) -> SafetySettings:

@@ -99,6 +99,7 @@ const EVENT_COLORS = {
   estop: "#c62828",
   operator_lost: "#c62828",
   unstable_loop: "#b76e00",
+  delay_mismatch: "#b76e00",
   arm: "#1a7f37",
   disarm: "#546e7a",
   reset: "#546e7a",

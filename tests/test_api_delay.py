@@ -25,12 +25,12 @@ RIDER = {"profile": "sine", "torque_nm": 5.0, "frequency_hz": 1.0, "start_s": 0.
 
 
 @contextmanager
-def console_on(tmp_path, latency_s: float):
+def console_on(tmp_path, latency_s: float, **settings):
     """The console on the simulated rig measuring ``latency_s`` late, with its API."""
     params = replace(
         default_sim_params(), imperfections=RigImperfections(measurement_latency_s=latency_s)
     )
-    console = lockstep_console(tmp_path, rig_params=params, server={"token": TOKEN})
+    console = lockstep_console(tmp_path, rig_params=params, server={"token": TOKEN}, **settings)
     with lockstep_api(console, TOKEN) as client:
         yield client, console
 
@@ -64,7 +64,9 @@ def test_the_identified_delay_is_designed_into_the_live_controller(tmp_path):
     late with its delay designed in 8.0 %, left out 15.9 % (this run's figures)."""
     with console_on(tmp_path / "ideal", 0.0) as (client, c):
         ideal, _ = transparency_share(client, c, 0.0)
-    with console_on(tmp_path / "late", LATENCY_S) as (client, c):
+    # the blind ride is the oracle, on purpose: the live delay check would stop it
+    # (DELAY_MISMATCH, tests/test_api_delay_check.py), so it is off for this comparison
+    with console_on(tmp_path / "late", LATENCY_S, safety={"delay_check": False}) as (client, c):
         assert client.get("/api/controller").json()["designed_delay_s"] == 0.0
         aware, view = transparency_share(client, c, LATENCY_S)
         assert view["loop_radius"] < 1.0

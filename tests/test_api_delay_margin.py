@@ -45,10 +45,14 @@ def ride(client: TestClient, c: Console, seconds: float) -> str:
 
 
 def test_the_robust_tuning_rides_a_rig_a_sample_later_than_identified(tmp_path):
-    with console_on(tmp_path / "shipped") as (client, c):
+    # the shipped tuning with the live delay check off: what the loop itself does (with the
+    # check on, DELAY_MISMATCH stops it first: tests/test_api_delay_check.py)
+    with console_on(tmp_path / "shipped", safety={"delay_check": False}) as (client, c):
         assert client.put("/api/controller", json={"kind": "transparent"}).status_code == 200
         assert client.get("/api/controller").json()["designed_delay_s"] == 0.0
-        assert ride(client, c, 4.0) == "FAULT"  # the drive's overcurrent trip
+        assert ride(client, c, 4.0) == "FAULT"
+        fault = c.runtime.status.fault
+        assert fault is not None and fault.code.value == "DRIVE_FAULT"  # overcurrent
     with console_on(tmp_path / "robust") as (client, c):
         robust = client.get("/api/controller").json()["tunings"]["robust"]
         assert robust == ROBUST_TUNING

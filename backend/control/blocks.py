@@ -17,6 +17,7 @@ import numpy as np
 
 from backend.rigfile import HandlebarConfig
 from core import controllers as ctl
+from core import delay_check as dc
 from core import friction as fr
 from core import haptic_analysis as ha
 from core import observer as ob
@@ -95,6 +96,10 @@ class ControlDesign:
     # designed for the identified delay plus this margin: a command path up to a sample later
     # than identified (docs/haptic.md, "An unknown extra sample") [s]
     delay_margin_s: float = 0.0
+    # whole samples later (earlier: < 0) than identified that the loop check holds, besides
+    # the identified delay itself: a live delay check that finds the rig at one of these is
+    # told, not faulted (docs/haptic.md, "A live check of the delay"); with_held_delays fills it
+    held_late_samples: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         check_delay_margin(self.delay_margin_s)
@@ -429,7 +434,7 @@ HANDS_GRID = tuple(
 
 
 def loop_stability(
-    design: ControlDesign, hands: tuple[ha.Hands, ...] = HANDS_GRID
+    design: ControlDesign, hands: tuple[ha.Hands, ...] = HANDS_GRID, *, late_s: float = 0.0
 ) -> ha.LoopStability:
     """The whole loop as the design would run it — active controller with its feed-forward,
     active torque estimator, bike at its speed — on the nominal plant measured as late as
@@ -448,7 +453,7 @@ def loop_stability(
             controller=controller,
             dt=design.dt,
             hands=h,
-            delay_samples=design.rig_delay_s / design.dt,
+            delay_samples=(design.rig_delay_s + late_s) / design.dt,
         )
         verdict = ha.loop_stability(loop, ha.ideal_poles(design.bike, h))
         if worst is None or (worst.stable, -worst.rig_radius) > (
@@ -458,6 +463,20 @@ def loop_stability(
             worst = verdict
     assert worst is not None
     return worst
+
+
+def with_held_delays(design: ControlDesign) -> ControlDesign:
+    """``design`` with ``held_late_samples``: the candidate offsets of the live delay check
+    (core.delay_check) at which the whole loop, on the nominal plant and every hand of the
+    grid, is stable with the rig that many samples later than identified."""
+    held = tuple(
+        j
+        for j in dc.CANDIDATE_OFFSETS
+        if j != 0
+        and design.rig_delay_s + j * design.dt >= -1e-12
+        and loop_stability(design, late_s=j * design.dt).stable
+    )
+    return replace(design, held_late_samples=held)
 
 
 def design_bank_like(

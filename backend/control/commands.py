@@ -49,6 +49,7 @@ class ResetBike(Command):
 class SetSpeed(Command):
     speed_m_s: float
     bike_model: Any  # a core.vehicle.DiscreteVehicle, discretized by the caller
+    held_late_samples: tuple[int, ...] = ()  # blocks.with_held_delays at the new speed
 
 
 @dataclass

@@ -49,8 +49,9 @@ KINDS = (
     "operator_connect",
     "operator_lost",
     "unstable_loop",
+    "delay_mismatch",
 )
-_WARN = frozenset({"fault", "estop", "operator_lost", "unstable_loop"})
+_WARN = frozenset({"fault", "estop", "operator_lost", "unstable_loop", "delay_mismatch"})
 
 
 class Event(NamedTuple):

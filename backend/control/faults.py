@@ -24,6 +24,7 @@ class FaultCode(enum.StrEnum):
     VIRTUAL_BIKE_FELL = "VIRTUAL_BIKE_FELL"
     ESTIMATOR_NON_FINITE = "ESTIMATOR_NON_FINITE"
     CONTROL_EXCEPTION = "CONTROL_EXCEPTION"
+    DELAY_MISMATCH = "DELAY_MISMATCH"
     OPERATOR_LOST = "OPERATOR_LOST"
     ESTOP = "ESTOP"
 
@@ -46,6 +47,11 @@ REMEDIES: dict[FaultCode, str] = {
     FaultCode.VIRTUAL_BIKE_FELL: "The virtual bike fell over (roll limit): reset to restart it.",
     FaultCode.ESTIMATOR_NON_FINITE: "An estimator diverged: check the applied parameters.",
     FaultCode.CONTROL_EXCEPTION: "The control step raised: see the log; report it.",
+    FaultCode.DELAY_MISMATCH: (
+        "The measurement comes a sample later or earlier than identified, and the running "
+        "loop is not stable so: identify again (it measures the delay), or choose a tuning "
+        "that holds it (tunings.robust), then reset."
+    ),
     FaultCode.OPERATOR_LOST: (
         "No operator heartbeat in time (dashboard closed or hidden, client gone, web server "
         "starved): check the operator's connection, then reset and arm again."

@@ -29,6 +29,7 @@ from backend.control.telemetry import Mode, TelemetrySample
 from backend.rig.base import NO_READING, BusState, Rig, RigFaultCode, RigMeasurement, RigReading
 from backend.settings import Settings
 from backend.timing import PeriodicThread, TimingFigures, TimingWindow
+from core import delay_check as dc
 from core import haptic
 from core.rider import BikeView
 
@@ -133,6 +134,11 @@ class ControlRuntime:
         self._reading: RigReading = NO_READING  # this tick's one drain of the rig
         # a rig on the simulation's clock is stepped by this loop: a host stall delays it
         self._stepper = rig.stepper
+        self._delay_params: dc.DelayCheckParams
+        self._delay_state: dc.DelayCheckState
+        self._delay_reported = 0  # the offset last told as an event since the arm (0: none)
+        self.delay_verdict: dc.DelayVerdict | None = None  # the last, for the web side to read
+        self._restart_delay_check()
         self.status = self._snapshot(0.0)
 
     # ----------------------------------------------------------------- web-side API
@@ -292,6 +298,9 @@ class ControlRuntime:
             elif self._mode is Mode.IDENTIFY:
                 voltage, enable = self._identification_tick(t, angle, current)
 
+        if self._mode is Mode.RUN and m is not None and s.safety.delay_check:
+            self._check_delay(fresh, m, t)
+
         # ---- safety stage: clamp, slew, and zero on any latched state
         if self._mode in (Mode.FAULT, Mode.ESTOP, Mode.IDLE) or m is None:
             voltage, enable = 0.0, False  # straight to zero: the slew limit never delays safety
@@ -360,6 +369,51 @@ class ControlRuntime:
             lateness_s=lateness_s,
             compute_s=self._last_compute_s,
         )
+
+    def _restart_delay_check(self) -> None:
+        """A new design (its plant and identified delay) or a new arm: the check starts over."""
+        d = self._design
+        self._delay_params = dc.delay_check_params(d.plant, self.dt, d.rig_delay_s)
+        self._delay_state = dc.delay_check_initial(self._delay_params)
+        self._delay_reported = 0
+        self.delay_verdict = None
+
+    def _check_delay(self, fresh: bool, m: RigMeasurement, t: float) -> None:
+        """Which sample of voltage the current follows (core/delay_check.py). A confirmed
+        mismatch is an event; one the running loop does not hold (``held_late_samples``, the
+        loop check at that delay) is a DELAY_MISMATCH fault: the motor stops before the
+        oscillation an unstable loop would build up."""
+        p = self._delay_params
+        if not fresh:  # no new measurement: nothing to correlate, keep the voltage history
+            self._delay_state = dc.delay_check_skip(p, self._delay_state, self._voltage_prev)
+            return
+        self._delay_state, verdict = dc.delay_check_step(
+            p, self._delay_state, self._voltage_prev, m.angle_rad, m.current_a
+        )
+        self.delay_verdict = verdict
+        if not verdict.confirmed:
+            return
+        offset = verdict.best_offset
+        held = offset in self._design.held_late_samples
+        text = (
+            f"the current follows the voltage {offset:+d} sample(s) from the identified delay: "
+            f"measurement ≈ {verdict.measured_delay_s * 1e3:.0f} ms late, identified "
+            f"{p.delay_s * 1e3:.1f} ms (correlation {verdict.correlation(offset):.3f} against "
+            f"{verdict.correlation(0):.3f})"
+        )
+        if offset != self._delay_reported:
+            self._delay_reported = offset
+            self.events.append(
+                "delay_mismatch",
+                text + ("; the running loop holds it" if held else "; the loop does not hold it"),
+                t,
+                measured_delay_s=verdict.measured_delay_s,
+                identified_delay_s=p.delay_s,
+                offset_samples=offset,
+                held=held,
+            )
+        if not held:
+            self._latch(FaultCode.DELAY_MISMATCH, text, t)
 
     def _check_operator(self, t: float) -> None:
         """Deadman: RUN and IDENTIFY stop by the loop's own judgement when the operator's
@@ -587,6 +641,7 @@ class ControlRuntime:
                 m.angle_rad, m.current_a, self._design.bank, self._design.bike
             )
             self._mode = Mode.RUN
+            self._restart_delay_check()
             self.events.append("arm", "armed: IDLE → RUN", t)
             return "armed"
         if isinstance(c, cmd.Disarm):
@@ -627,7 +682,9 @@ class ControlRuntime:
                 raise cmd.CommandRefusedError(
                     "disarm_first", "the vehicle changes only when disarmed; nothing changed"
                 )
-            self._design = replace(self._design, bike=c.bike_model)
+            self._design = replace(
+                self._design, bike=c.bike_model, held_late_samples=c.held_late_samples
+            )
             return "speed set"  # the bike state keeps its meaning across speeds
         if isinstance(c, cmd.ApplyDesign):
             self._swap_design(c.design)
@@ -707,6 +764,7 @@ class ControlRuntime:
                     self._haptic_state, new.bank, m.angle_rad, m.current_a
                 )
         self._design = replace(new, bike=old.bike) if new.bike is None else new
+        self._restart_delay_check()
 
     # ----------------------------------------------------------------- status
     def _snapshot(self, t: float) -> StatusSnapshot:

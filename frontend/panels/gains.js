@@ -34,6 +34,20 @@ function transparencyText(t) {
   return `RMS |δ − θ_h| ${rms} mrad over ${t.window_s} s${share}`;
 }
 
+// The live delay check (docs/haptic.md): which delay the measured current follows.
+export function delayCheckText(c) {
+  if (!c) return "delay check: —";
+  if (!c.enabled) return "delay check: off ([safety] delay_check = false)";
+  const identified = `${(1e3 * c.identified_delay_s).toFixed(1)} ms`;
+  if (!c.judged || c.measured_delay_s == null) return `delay check: identified ${identified}; not judged (needs RUN and a moving voltage)`;
+  const measured = `${(1e3 * c.measured_delay_s).toFixed(0)} ms`;
+  const best = Math.max(...Object.values(c.correlations));
+  if (Math.abs(c.measured_delay_s - c.identified_delay_s) < 1e-6)
+    return `delay check: as identified (${identified}, correlation ${best.toFixed(3)})`;
+  const held = (c.held_late_samples || []).length ? c.held_late_samples.join(", ") : "none";
+  return `delay check: the current follows ≈ ${measured}, identified ${identified} (correlation ${best.toFixed(3)}; samples off the loop holds: ${held})`;
+}
+
 export class GainsPanel {
   constructor(root) {
     this.root = root;
@@ -45,12 +59,14 @@ export class GainsPanel {
     cform.append(this.tunings, this.capply);
     this.figure = el("p", { id: "controller-transparency", class: "figure", text: "—" });
     this.cpoles = el("p", { id: "controller-loop", class: "poles" });
+    this.delayCheck = el("p", { id: "controller-delay-check", class: "poles", text: "delay check: —" });
     root.append(
       el("h4", { text: "Position controller" }),
       cform,
       el("h4", { text: "Transparency (live)" }),
       this.figure,
       this.cpoles,
+      this.delayCheck,
       el("h4", { text: "PID gains (kind paper)" }),
     );
     cform.addEventListener("submit", (ev) => {
@@ -91,6 +107,7 @@ export class GainsPanel {
         ? ` (identified ${(1e3 * (res.data.designed_delay_s - res.data.delay_margin_s)).toFixed(1)}` +
           ` ms + margin ${(1e3 * res.data.delay_margin_s).toFixed(1)} ms)`
         : "");
+    this.delayCheck.textContent = delayCheckText(res.data.delay_check);
     return res;
   }
 

@@ -19,6 +19,11 @@ def test_controller_kind_refusal_and_live_figure(page: Page, api: httpx.Client) 
     expect(page.locator("#controller-loop")).to_contain_text("largest |z|")
     delay_ms = 1e3 * before["designed_delay_s"]
     expect(page.locator("#controller-loop")).to_contain_text(f"{delay_ms:.1f} ms late")
+    # the live delay check (docs/haptic.md): judged in RUN only
+    identified_ms = 1e3 * before["delay_check"]["identified_delay_s"]
+    expect(page.locator("#controller-delay-check")).to_contain_text(
+        f"identified {identified_ms:.1f} ms; not judged"
+    )
     page.select_option("#controller-kind", "transparent")  # checked as it would drive
     page.fill("#controller-dob_bandwidth_hz", "30")
     page.fill("#controller-tracking_time_constant_s", "0")

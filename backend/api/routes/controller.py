@@ -36,6 +36,26 @@ class Transparency(BaseModel):
     swing_rad: float | None = Field(description="peak-to-peak of δ over the same window")
 
 
+class DelayCheck(BaseModel):
+    """The live check of the identified delay (core/delay_check.py; docs/haptic.md): which
+    sample of voltage the measured current follows, judged in RUN."""
+
+    enabled: bool = Field(description="[safety] delay_check")
+    identified_delay_s: float = Field(description="the applied parameters' delay_s [s]")
+    held_late_samples: list[int] = Field(
+        description="whole samples from the identified delay (besides 0) at which the running "
+        "loop is stable: found there, the rig is an event; elsewhere a DELAY_MISMATCH fault"
+    )
+    judged: bool = Field(description="enough voltage change in the window to tell samples apart")
+    measured_delay_s: float | None = Field(
+        description="the candidate delay the current follows best (while judged) [s]"
+    )
+    correlations: dict[str, float] = Field(
+        description="correlation per candidate, by its offset in samples from the identified"
+    )
+    excitation_v: float = Field(description="RMS of the voltage's change over the window [V]")
+
+
 class ControllerView(sc.View):
     kind: Literal["transparent", "paper"]
     kinds: list[ControllerKindView]
@@ -63,6 +83,7 @@ class ControllerView(sc.View):
     )
     loop_radius: float = Field(description="largest |z| beyond the bike's own modes")
     transparency: Transparency
+    delay_check: DelayCheck
     tunings: dict[str, dict[str, float]] = Field(
         description="named transparency tunings (PUT any of them as the body): 'shipped', "
         "'fast' (the nominal step and frequency targets, fragile to delay) and 'robust' (a rig "
@@ -138,7 +159,28 @@ def controller_dict(console: Console) -> dict[str, Any]:
         "closed_loop_poles": poles_list(list(verdict.poles)),
         "loop_radius": verdict.rig_radius,
         "transparency": transparency_figure(console).model_dump(),
+        "delay_check": delay_check_dict(console),
         "tunings": TUNINGS,
+    }
+
+
+def delay_check_dict(console: Console) -> dict[str, Any]:
+    runtime = console.runtime
+    design = runtime.design
+    verdict = runtime.delay_verdict  # one read of an immutable value the loop replaces
+    judged = verdict is not None and verdict.judged
+    return {
+        "enabled": console.settings.safety.delay_check,
+        "identified_delay_s": design.rig_delay_s,
+        "held_late_samples": list(design.held_late_samples),
+        "judged": judged,
+        "measured_delay_s": verdict.measured_delay_s if verdict is not None and judged else None,
+        "correlations": (
+            {}
+            if verdict is None
+            else {str(j): c for j, c in zip(verdict.offsets, verdict.correlations, strict=True)}
+        ),
+        "excitation_v": 0.0 if verdict is None else verdict.excitation_v,
     }
 
 
