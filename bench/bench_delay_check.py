@@ -2,9 +2,10 @@
 fast, and what it never stops.
 
 Run: ``.venv/bin/python bench/bench_delay_check.py`` — prints the tables and writes them to
-``bench/results/delay_check.md``. Every run is the real console (runtime, safety stage, loop
-check, events) on its lockstep simulated rig: no threads, no wall clock, so the figures are
-the same on any machine (only the wall time line differs).
+``bench/results/delay_check.md`` (``--false-alarms``: only that table, printed). Every run
+is the real console (runtime, safety stage, loop check, events) on its lockstep simulated rig:
+no threads, no wall clock, so the figures are the same on any machine (only the wall time line
+differs).
 
 * **A late rig, nobody told**: the applied parameters say 0 ms; the rig measures 10 or 20 ms
   late. The nominal rig and issue 12's grid corner (β'_eq ×0.7, hand inertia 0.05 kg m²),
@@ -15,13 +16,15 @@ the same on any machine (only the wall time line differs).
 * **An earlier rig**: identified 10 ms, the rig measures on time.
 * **False alarms**: rigs as identified — ideal; asymmetric friction with a current sensor off
   in gain and offset and 5 ms latency (identified 5 ms); an analog angle sensor with noise; a
-  rider's grip (blocking spring–damper); a 20 N m, 2 Hz rider that drives the voltage into
-  its clamp — 30 s each with every tuning: ``delay_mismatch`` events and faults.
+  rider's grip (blocking spring–damper); a fast, strong rider (10 N m, 3 Hz); a 20 N m, 2 Hz
+  rider that drives the current into the drive's limit (a DRIVE_FAULT ends those runs) — 30 s
+  each with every tuning: ``delay_mismatch`` events, faults, and how close the check came.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 import platform
 import sys
 import tempfile
@@ -32,7 +35,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend.console import Console
+from backend.console import Console, ConsoleError
 from backend.control.blocks import TUNINGS
 from backend.report.haptic import perturbed_rig
 from backend.rig.sim_drive import default_sim_params
@@ -63,6 +66,7 @@ class Ride:
     peak_current_a: float
     events: int  # delay_mismatch events
     held: bool | None  # of the first delay_mismatch event
+    longest_mismatch: int  # longest run of samples with a (not yet confirmed) mismatch
 
 
 def ride(
@@ -81,6 +85,8 @@ def ride(
         )
         try:
             return _ride(console, body, rider, seconds, identified_s)
+        except ConsoleError as exc:  # the tuning is refused for this rig (the loop check)
+            return Ride(f"refused ({exc.code})", None, math.nan, math.nan, 0, None, 0)
         finally:
             console.stop()
 
@@ -106,24 +112,31 @@ def _ride(
     ticks(round(1.5 / c.dt))
     c.set_rider(replace(rider, start_s=0.0))
     samples = []
+    run = longest = 0
     for _ in range(round(seconds / c.dt)):
         samples += ticks(1)
+        verdict = c.runtime.delay_verdict
+        run = run + 1 if verdict is not None and verdict.mismatch else 0
+        longest = max(longest, run)
         if samples[-1].mode != "RUN":
             break
-    run = [s for s in samples if s.mode == "RUN"]
+    in_run = [s for s in samples if s.mode == "RUN"]
     last = samples[-1]
     events = [e for e in c.events.since(-1, 10_000) if e.kind == "delay_mismatch"]
     return Ride(
         outcome="RUN" if last.mode == "RUN" else str(last.fault_code or last.mode),
         stopped_after_s=None if last.mode == "RUN" else len(samples) * c.dt,
-        peak_error_rad=max((abs(s.steer_ref_rad - s.steer_angle_rad) for s in run), default=0.0),
-        peak_current_a=max((abs(s.motor_current_a) for s in run), default=0.0),
+        peak_error_rad=max((abs(s.steer_ref_rad - s.steer_angle_rad) for s in in_run), default=0.0),
+        peak_current_a=max((abs(s.motor_current_a) for s in in_run), default=0.0),
         events=len(events),
         held=bool(events[0].data.get("held")) if events else None,
+        longest_mismatch=longest,
     )
 
 
 def cell(r: Ride) -> str:
+    if r.outcome.startswith("refused"):
+        return r.outcome
     when = "" if r.stopped_after_s is None else f" at {r.stopped_after_s:.2f} s"
     return f"{r.outcome}{when}, {r.peak_error_rad * 1e3:.1f} mrad, {r.peak_current_a:.1f} A"
 
@@ -195,10 +208,15 @@ def false_alarm_rows() -> list[str]:
         ("analog angle, 0.2 mrad noise", analog, 0.0, RIDERS["sine 5 N m 1 Hz"]),
         ("a grip: blocking 300 N m/rad, 5 N m s/rad", sim, 0.0,
          RiderProfile("blocked", stiffness_nm_per_rad=300.0, damping_nm_s_per_rad=5.0)),
-        ("20 N m, 2 Hz (the voltage clamp)", sim, 0.0,
+        ("10 N m, 3 Hz (fast, strong)", sim, 0.0,
+         RiderProfile("sine", torque_nm=10.0, frequency_hz=3.0)),
+        ("20 N m, 2 Hz (the drive's current limit)", sim, 0.0,
          RiderProfile("sine", torque_nm=20.0, frequency_hz=2.0)),
     ]  # fmt: skip
     lines = [
+        "Each cell: `delay_mismatch` events, the outcome after 30 s, and the longest run of "
+        "samples in which another candidate fitted clearly better (10 in a row confirm one).",
+        "",
         "| rig as identified, 30 s | " + " | ".join(BODIES) + " |",
         "|---|" + "---|" * len(BODIES),
     ]
@@ -206,13 +224,20 @@ def false_alarm_rows() -> list[str]:
         cells = []
         for body in BODIES.values():
             r = ride(rig, body, rider, 30.0, identified_s=identified)
-            cells.append(f"{r.events} events, {r.outcome}")
+            cells.append(
+                r.outcome
+                if r.outcome.startswith("refused")
+                else f"{r.events} events, {r.outcome}, longest {r.longest_mismatch}"
+            )
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
     return lines
 
 
 def main() -> int:
+    if "--false-alarms" in sys.argv[1:]:  # only that table, printed
+        print("\n".join(false_alarm_rows()))
+        return 0
     t0 = time.perf_counter()
     lines = [
         "# The live delay check (bench/bench_delay_check.py)",

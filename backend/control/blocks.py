@@ -469,12 +469,17 @@ def with_held_delays(design: ControlDesign) -> ControlDesign:
     """``design`` with ``held_late_samples``: the candidate offsets of the live delay check
     (core.delay_check) at which the whole loop, on the nominal plant and every hand of the
     grid, is stable with the rig that many samples later than identified."""
+
+    def holds(offset: int) -> bool:
+        try:
+            return loop_stability(design, late_s=offset * design.dt).stable
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return False  # a loop that cannot be analysed there is not held there
+
     held = tuple(
         j
         for j in dc.CANDIDATE_OFFSETS
-        if j != 0
-        and design.rig_delay_s + j * design.dt >= -1e-12
-        and loop_stability(design, late_s=j * design.dt).stable
+        if j != 0 and design.rig_delay_s + j * design.dt >= -1e-12 and holds(j)
     )
     return replace(design, held_late_samples=held)
 
