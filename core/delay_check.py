@@ -60,7 +60,7 @@ class DelayCheckParams:
     back_emf_v_s_per_rad: float  # k_e N_1, at the bar [V s/rad]
     electrical_time_constant_s: float  # τ_e = L/R [s]
     delay_s: float  # identified command→measurement delay d [s]
-    window_s: float = 0.2  # forgetting time constant of the correlation sums [s]
+    window_s: float = 0.1  # forgetting time constant of the correlation sums [s]
     min_excitation_v: float = 0.05  # RMS of Δũ below which nothing is judged [V]
     min_correlation: float = 0.95  # the candidate the current follows must correlate this well
     min_advantage: float = 0.05  # ... and this much better than the identified delay

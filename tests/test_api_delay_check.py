@@ -153,3 +153,31 @@ def test_a_rig_as_identified_is_never_a_mismatch(tmp_path, tuning, rig, identifi
         view = client.get("/api/controller").json()["delay_check"]
         assert view["judged"] and view["measured_delay_s"] == pytest.approx(identified_s)
         assert view["identified_delay_s"] == pytest.approx(identified_s)
+
+
+LATE_FRAMES = {"kind": "delay", "frames": ["DriveMeasurement"], "delay_periods": 1}
+
+
+@pytest.mark.parametrize(
+    ("tuning", "stopped"), [("shipped", True), ("robust", False)], ids=["shipped", "robust"]
+)
+def test_frames_that_start_coming_a_period_late_mid_ride(tmp_path, tuning, stopped):
+    """The real-world cause, through the simulated drive's CAN path: from some moment on the
+    drive's measurement frames arrive a period late (``POST /api/sim/faults`` delay 1), so each
+    tick reads the previous period's sample. Shipped tuning: DELAY_MISMATCH within 0.5 s of the
+    change; robust: an event and the ride goes on."""
+    with console_on(tmp_path, None) as (client, c):
+        samples, _ = ride(client, c, {"kind": "transparent", **TUNINGS[tuning]}, 1.0)
+        assert samples[-1].mode == "RUN"
+        assert client.post("/api/sim/faults", json=LATE_FRAMES).status_code == 200
+        injected = c.latest().seq
+        after = ticks(c, round(3.0 / c.dt))
+        (event,) = events_of(client, "delay_mismatch")
+        assert event["data"]["offset_samples"] == 1 and event["data"]["held"] is (not stopped)
+        if stopped:
+            fault = c.runtime.status.fault
+            assert fault is not None and fault.code.value == "DELAY_MISMATCH"
+            first_fault = next(s for s in after if s.mode == "FAULT")
+            assert (first_fault.seq - injected) * c.dt <= 0.5
+        else:
+            assert after[-1].mode == "RUN"
