@@ -747,6 +747,9 @@ class Console:
                 **self.transparency_gains.as_dict(),
                 "delay_margin_s": self.runtime.design.delay_margin_s,
                 "designed_delay_s": self.runtime.design.delay_s,
+                # the live delay check (docs/haptic.md): on or off, and what it tolerates
+                "delay_check": self.settings.safety.delay_check,
+                "held_late_samples": list(self.runtime.design.held_late_samples),
             },
             "rate_hz": self.settings.loop.rate_hz,
         }

@@ -85,11 +85,14 @@ def test_a_late_sample_the_loop_cannot_hold_stops_the_motor_before_it_oscillates
         assert samples[-1].motor_voltage_v == 0.0  # the fault's zero, this very tick
         view = client.get("/api/controller").json()["delay_check"]
         assert view["enabled"] and view["identified_delay_s"] == 0.0
+        sidecar = c.sidecar()["controller"]  # recordings say the check was on
+        assert sidecar["delay_check"] is True and sidecar["held_late_samples"] == []
     with console_on(tmp_path / "unchecked", LATE_CORNER, safety={"delay_check": False}) as (
         client,
         c,
     ):
         samples, _ = ride(client, c, shipped, 4.0)
+        assert c.sidecar()["controller"]["delay_check"] is False
         fault = c.runtime.status.fault
         assert fault is not None and fault.code.value == "DRIVE_FAULT"  # the overcurrent trip
         assert peak_error_rad(samples) > 4 * checked_peak

@@ -69,9 +69,14 @@ def test_events_are_markers_with_their_text(page: Page, api: httpx.Client) -> No
     steer_markers = page.locator("#plot-steer .event-marker")
     for kind in ("arm", "gains"):
         expect(page.locator(f"#plot-steer .event-{kind}").first).to_be_attached(timeout=3000)
-    # one marker per event on every chart, at the same x
-    n = steer_markers.count()
-    assert page.locator("#plot-timing .event-marker").count() == n
+    # one marker per event on every chart: counted in one script run, since the charts redraw
+    # their markers on their own frames (a count taken chart by chart can fall between two)
+    page.wait_for_function(
+        "() => { const n = s => document.querySelectorAll(s + ' .event-marker').length;"
+        " return n('#plot-steer') > 0 && n('#plot-steer') === n('#plot-timing'); }",
+        timeout=3000,
+    )
+    assert steer_markers.count() > 0
     assert "E-STOP" in (estop.get_attribute("data-text") or "")
     api_events = api.get("/api/events").json()["events"]
     assert {"arm", "gains", "estop"} <= {e["kind"] for e in api_events}
