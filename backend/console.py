@@ -41,6 +41,7 @@ from backend.rig.base import Rig
 from backend.rigfile import RigConstants, default_rig_constants, load_handlebar_toml
 from backend.settings import Settings
 from backend.sharp_config import load_sharp_params
+from backend.timing import single_threaded_blas
 from core import pid
 from core import vehicle as vh
 from core.handlebar import HandlebarParams
@@ -86,6 +87,9 @@ class Console:
         with_viewer: bool = True,
     ) -> None:
         self.settings = settings
+        # before any design: the loop checks of every change run on the web side, and a BLAS
+        # thread pool spinning there takes the cores from the control thread
+        log.info("%s", single_threaded_blas())
         self.data_dir = Path(settings.paths.data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.dt = 1.0 / settings.loop.rate_hz

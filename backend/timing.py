@@ -11,8 +11,28 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import threadpoolctl
 
 log = logging.getLogger(__name__)
+
+# Set by the user, these win over single_threaded_blas().
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def single_threaded_blas() -> str:
+    """One BLAS/OpenMP thread for the whole process, unless the environment sets a count.
+
+    Every matrix here is small (the whole-loop check's are ≤ 40 × 40): a BLAS thread pool
+    never speeds them up, and under load its spinning threads take the cores the control
+    thread needs. Measured with two busy cores on the 2-core CI machine: the slowest API
+    request of the schema fuzz (a PUT /api/controller, whose whole-loop checks run on the web
+    side) took 2.15 s with OpenBLAS's default threads and 0.15 s with one (docs/reliability.md).
+    Returns what was done, for the log."""
+    chosen = [v for v in BLAS_THREAD_VARIABLES if v in os.environ]
+    if chosen:
+        return f"BLAS threads left to the environment ({', '.join(chosen)})"
+    threadpoolctl.threadpool_limits(limits=1)
+    return "BLAS limited to one thread"
 
 
 @dataclass(frozen=True)

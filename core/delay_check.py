@@ -105,9 +105,7 @@ class DelayCheckParams:
         return max(0.0, self.delay_s + offset * self.dt)
 
 
-def delay_check_params(
-    plant: HandlebarParams, dt: float, delay_s: float, **tuning: float
-) -> DelayCheckParams:
+def delay_check_params(plant: HandlebarParams, dt: float, delay_s: float) -> DelayCheckParams:
     """The check for ``plant`` (its R, k_e N_1, L/R) at period ``dt`` and identified delay."""
     return DelayCheckParams(
         dt=dt,
@@ -115,7 +113,6 @@ def delay_check_params(
         back_emf_v_s_per_rad=plant.k_e * plant.N_1,
         electrical_time_constant_s=plant.electrical_time_constant_s,
         delay_s=delay_s,
-        **tuning,  # type: ignore[arg-type]
     )
 
 

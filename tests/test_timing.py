@@ -113,3 +113,25 @@ def test_the_estop_listener_thread_asks_its_own_priority(monkeypatch, make_locks
         listener.stop()
     assert asked == [(49, "e-stop listener", "estop-listener")]
     assert listener.realtime_error == "refused here"
+
+
+def test_the_console_runs_blas_on_one_thread(tmp_path, monkeypatch):
+    """A BLAS thread pool spins against the control thread under load (backend/timing.py):
+    after a console is built, every BLAS library of the process has one thread, unless the
+    environment set a count (then it is left alone)."""
+    import threadpoolctl
+    from lockstep import lockstep_console
+
+    from backend import timing
+
+    for name in timing.BLAS_THREAD_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    with threadpoolctl.threadpool_limits(limits=2):  # as a multi-threaded default would be
+        console = lockstep_console(tmp_path)
+        try:
+            blas = [i for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+            assert blas and all(i["num_threads"] == 1 for i in blas)
+        finally:
+            console.stop()
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    assert "left to the environment" in timing.single_threaded_blas()
