@@ -89,7 +89,7 @@ class Console:
         self.settings = settings
         # before any design: the loop checks of every change run on the web side, and a BLAS
         # thread pool spinning there takes the cores from the control thread
-        log.info("%s", single_threaded_blas())
+        log.debug("%s", single_threaded_blas())
         self.data_dir = Path(settings.paths.data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.dt = 1.0 / settings.loop.rate_hz
