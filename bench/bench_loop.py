@@ -51,6 +51,8 @@ class Scenario:
     viewer: bool = True
     realtime_priority: int | None = None  # SCHED_FIFO priority; None: the config's (50)
     cpu_hogs: int = 0  # busy processes beside the server: a loaded machine
+    retune_per_s: float = 0.0  # PUT /api/controller (kind paper ⇄ transparent): loop checks
+    blas_threads: int | None = None  # OPENBLAS_NUM_THREADS; None: the console's own (one)
 
 
 # Names without a suffix run the shipped config (loop on SCHED_FIFO); "-normal" forces normal
@@ -82,6 +84,18 @@ SCENARIOS = [
         "load-100-normal", 100.0, streams=20, decimation=1, rest_per_s=100.0, realtime_priority=0
     ),
     Scenario("dashboards-100-2hogs", 100.0, streams=5, decimation=2, viser_clients=5, cpu_hogs=2),
+    # controller changes while riding: each runs the whole-loop checks on the web side; the
+    # "-blas2" twin lets OpenBLAS start its thread pool (the default before session 8)
+    Scenario("retune-100-2hogs", 100.0, streams=5, decimation=2, cpu_hogs=2, retune_per_s=2.0),
+    Scenario(
+        "retune-100-2hogs-blas2",
+        100.0,
+        streams=5,
+        decimation=2,
+        cpu_hogs=2,
+        retune_per_s=2.0,
+        blas_threads=2,
+    ),
     Scenario(
         "dashboards-100-2hogs-normal",
         100.0,
@@ -118,6 +132,8 @@ class Server:
         }
         if sc.realtime_priority is not None:
             env["COUNTERSTEER_LOOP__REALTIME_PRIORITY"] = str(sc.realtime_priority)
+        if sc.blas_threads is not None:
+            env["OPENBLAS_NUM_THREADS"] = str(sc.blas_threads)
         args = [
             sys.executable,
             "-m",
@@ -203,6 +219,22 @@ async def rest_client(url: str, per_s: float, stop: float, errors: list[int]) ->
             await asyncio.sleep(max(0.0, nxt - time.monotonic()))
 
 
+async def retune_client(url: str, per_s: float, stop: float, errors: list[int]) -> None:
+    """Switch the controller kind back and forth: every switch is checked on the whole loop
+    (and at each candidate delay of the live delay check) before it is applied."""
+    async with httpx.AsyncClient(base_url=url, timeout=10) as client:
+        k = 0
+        nxt = time.monotonic()
+        while time.monotonic() < stop:
+            kind = ("transparent", "paper")[k % 2]
+            r = await client.put("/api/controller", json={"kind": kind})
+            if r.status_code >= 500:
+                errors.append(r.status_code)
+            k += 1
+            nxt += 1.0 / per_s
+            await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+
+
 async def drive(sc: Scenario, srv: Server, seconds: float) -> dict[str, object]:
     stop = time.monotonic() + seconds
     gaps: list[int] = []
@@ -212,6 +244,8 @@ async def drive(sc: Scenario, srv: Server, seconds: float) -> dict[str, object]:
     tasks += [viser_client(srv.viser_port, stop, viser_msgs) for _ in range(sc.viser_clients)]
     if sc.rest_per_s:
         tasks.append(rest_client(srv.url, sc.rest_per_s, stop, errors))
+    if sc.retune_per_s:
+        tasks.append(retune_client(srv.url, sc.retune_per_s, stop, errors))
     tasks.append(asyncio.sleep(seconds))
     await asyncio.gather(*tasks)
     return {"gaps": len(gaps), "viser_msgs": sum(viser_msgs), "errors_5xx": len(errors)}
@@ -394,7 +428,9 @@ def main() -> int:
         "",
         f"Python {platform.python_version()}, {os.cpu_count()} cores, shared machine: figures "
         "are noisy, compare rows of one run. Command: "
-        f"`.venv/bin/python bench/bench_loop.py --seconds {args.seconds:g}`. Target (issue 5): "
+        f"`.venv/bin/python bench/bench_loop.py --seconds {args.seconds:g}"
+        + (f" --only {' '.join(args.only)}" if args.only else "")
+        + "`. Target (issue 5): "
         "at 100 Hz zero overruns and p99 lateness under 1 ms while serving. The bare-thread "
         "rows are the machine's floor: a Python thread that does nothing but sleep to its "
         "deadlines, in its own process, measured in the same run.",
@@ -403,7 +439,8 @@ def main() -> int:
     ]
     text = "\n".join(lines) + "\n"
     print(text)
-    out = ROOT / "bench" / "results" / "loop.md"
+    # a partial run (--only) never overwrites the full table
+    out = ROOT / "bench" / "results" / ("loop_partial.md" if args.only else "loop.md")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     return 0

@@ -7,7 +7,7 @@ controller (core.controllers: the paper's PID, eq. 14–16, or the transparency 
 issue 12) drives the handlebar towards δ. The bike model also gives the one-step prediction
 ``δ_{k+1|k}`` (torque held) that the transparency controller inverts the handlebar model for.
 On arming, the reference starts at the measured handlebar angle and blends linearly into δ, so
-arming never jerks the bar.
+arming never jerks the bar; a controller switch while riding restarts that blend.
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ class HapticParams:
 class HapticState:
     bike_x: np.ndarray  # the vehicle's state (Sharp: [v, δ, φ, Y_r, Y_f, ψ̇, δ̇, φ̇, ψ])
     controller: ctl.ControllerState
-    blend_offset_rad: float  # θ_h − δ at arm time
-    time_since_arm_s: float
+    blend_offset_rad: float  # θ_h − δ at arm time (or at a controller switch)
+    time_since_arm_s: float  # since the blend started
 
 
 @dataclass(frozen=True)
@@ -73,6 +73,14 @@ def reset_bike(s: HapticState, theta_rad: float, bike: vh.DiscreteVehicle) -> Ha
         blend_offset_rad=theta_rad,
         time_since_arm_s=0.0,
     )
+
+
+def restart_blend(s: HapticState, theta_rad: float, bike: vh.DiscreteVehicle) -> HapticState:
+    """The reference blends again from the bar's angle into δ, as on arming (a controller
+    switch while riding): the new controller starts with no tracking error instead of
+    pulling the bar onto δ within a sample, whatever error the old one left."""
+    delta = float(vh.outputs(bike, s.bike_x).steer_angle_rad)
+    return replace(s, blend_offset_rad=theta_rad - delta, time_since_arm_s=0.0)
 
 
 def _reference(p: HapticParams, delta: float, offset: float, t: float) -> float:

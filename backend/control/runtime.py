@@ -763,6 +763,8 @@ class ControlRuntime:
                 self._haptic_state = haptic.redesign_transparency(
                     self._haptic_state, new.bank, m.angle_rad, m.current_a
                 )
+            if new.bank.kind != old.bank.kind:  # the new one takes over from where the bar is
+                self._haptic_state = haptic.restart_blend(self._haptic_state, m.angle_rad, old.bike)
         self._design = replace(new, bike=old.bike) if new.bike is None else new
         self._restart_delay_check()
 
