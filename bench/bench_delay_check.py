@@ -141,6 +141,16 @@ def cell(r: Ride) -> str:
     return f"{r.outcome}{when}, {r.peak_error_rad * 1e3:.1f} mrad, {r.peak_current_a:.1f} A"
 
 
+def with_and_without(
+    rig: RigSimParams, body: dict[str, Any], rider: RiderProfile, *, identified_s: float = 0.0
+) -> str:
+    """The row's last cells: what the check told, the ride with it and the ride without."""
+    checked = ride(rig, body, rider, 4.0, identified_s=identified_s)
+    unchecked = ride(rig, body, rider, 4.0, identified_s=identified_s, check=False)
+    told = "no" if checked.held is None else ("event (held)" if checked.held else "fault")
+    return f"{told} | {cell(checked)} | {cell(unchecked)} |"
+
+
 def late_rows() -> list[str]:
     rigs = {
         "nominal": lambda late: perturbed_rig(latency_s=late),
@@ -155,13 +165,9 @@ def late_rows() -> list[str]:
     for (rig_name, make), late, (tuning, body), (rider_name, rider) in itertools.product(
         rigs.items(), (0.010, 0.020), BODIES.items(), RIDERS.items()
     ):
-        rig = make(late)
-        checked = ride(rig, body, rider, 4.0)
-        unchecked = ride(rig, body, rider, 4.0, check=False)
-        told = "no" if checked.held is None else ("event (held)" if checked.held else "fault")
         lines.append(
-            f"| {rig_name} | {late * 1e3:.0f} ms | {tuning} | {rider_name} | {told} | "
-            f"{cell(checked)} | {cell(unchecked)} |"
+            f"| {rig_name} | {late * 1e3:.0f} ms | {tuning} | {rider_name} | "
+            + with_and_without(make(late), body, rider)
         )
         print(lines[-1], flush=True)
     return lines
@@ -173,13 +179,9 @@ def early_rows() -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     for (tuning, body), (rider_name, rider) in itertools.product(BODIES.items(), RIDERS.items()):
-        rig = perturbed_rig(latency_s=0.0)
-        checked = ride(rig, body, rider, 4.0, identified_s=0.010)
-        unchecked = ride(rig, body, rider, 4.0, identified_s=0.010, check=False)
-        told = "no" if checked.held is None else ("event (held)" if checked.held else "fault")
         lines.append(
-            f"| on time, identified 10 ms | {tuning} | {rider_name} | {told} | "
-            f"{cell(checked)} | {cell(unchecked)} |"
+            f"| on time, identified 10 ms | {tuning} | {rider_name} | "
+            + with_and_without(perturbed_rig(latency_s=0.0), body, rider, identified_s=0.010)
         )
         print(lines[-1], flush=True)
     return lines
