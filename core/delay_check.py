@@ -31,7 +31,7 @@ mismatch does (docs/haptic.md, "A live check of the delay").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from core.handlebar import HandlebarParams
 
@@ -175,19 +175,7 @@ def delay_check_skip(p: DelayCheckParams, s: DelayCheckState, voltage_v: float) 
     """A tick without a new measurement: the voltage applied is still history, but no
     difference is taken across the gap."""
     hist = (voltage_v, *s.voltages_v)[: p.history_length]
-    return DelayCheckState(
-        voltages_v=hist,
-        angles_rad=(),
-        y_prev=None,
-        u_prev=None,
-        s_yy=s.s_yy,
-        s_uu=s.s_uu,
-        s_yu=s.s_yu,
-        s_w=s.s_w,
-        n=s.n,
-        mismatch_offset=s.mismatch_offset,
-        mismatch_samples=s.mismatch_samples,
-    )
+    return replace(s, voltages_v=hist, angles_rad=(), y_prev=None, u_prev=None)
 
 
 def delay_check_step(
